@@ -1,0 +1,29 @@
+/*
+ * PID comparison controller of seed-1 eq. 49-50, signs as interpreted in
+ * spec/controllers.md: with delta = q - q_d,
+ *     tau = -(Kp delta + Kd delta_dot + Ki integral(delta) dt).
+ */
+#ifndef CTL_PID_H
+#define CTL_PID_H
+
+typedef struct {
+    float kp[2]; /* N.m/rad */
+    float ki[2]; /* N.m/(rad.s) */
+    float kd[2]; /* N.m.s/rad */
+} ctl_pid_gains_t;
+
+typedef struct {
+    float integral[2]; /* rad.s */
+} ctl_pid_state_t;
+
+void ctl_pid_reset(ctl_pid_state_t *st);
+/*
+ * One step of period dt (s). delta and ddelta per joint (rad, rad/s);
+ * tau_max clamps the output (N.m); the integrator stops while the output
+ * is clamped and the error would wind it further (conditional
+ * integration). Writes tau (N.m).
+ */
+void ctl_pid_step(const ctl_pid_gains_t *g, ctl_pid_state_t *st, const float delta[2],
+                  const float ddelta[2], float dt, float tau_max, float tau[2]);
+
+#endif /* CTL_PID_H */

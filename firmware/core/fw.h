@@ -1,0 +1,124 @@
+/*
+ * The firmware core: one state struct, driven only by messages and by the
+ * time the port passes in. No allocation, no globals.
+ *
+ * HIL rule (docs/protocol.md): the rig owns the clock. SENSOR and CLOCK
+ * frames carry the 12-bit tick; the core unwraps it and that counter is
+ * its time. Control runs on ticks where (tick - t0) % control_period == 0
+ * and each such tick is answered with TELEM_REF, TELEM_CTRL, COMMAND.
+ */
+#ifndef FW_H
+#define FW_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "ctl_pid.h"
+#include "fw_config.h"
+#include "hal.h"
+#include "motor.h"
+#include "traj.h"
+
+typedef enum { FW_STATE_IDLE = 0, FW_STATE_RUN = 1, FW_STATE_SAFE = 2 } fw_state_t;
+
+/* COMMAND.faults bits (docs/protocol.md). */
+#define FW_FAULT_LINK_SILENCE (1u << 0)
+#define FW_FAULT_BAD_FRAMES (1u << 1)
+#define FW_FAULT_POT1 (1u << 2)
+#define FW_FAULT_POT2 (1u << 3)
+#define FW_FAULT_CUR1 (1u << 4)
+#define FW_FAULT_CUR2 (1u << 5)
+#define FW_FAULT_DIAG1 (1u << 6)
+#define FW_FAULT_DIAG2 (1u << 7)
+#define FW_FAULT_WALL_GUARD (1u << 8)
+/* Faults that clear by themselves once good SENSOR frames resume. */
+#define FW_FAULTS_SELF_CLEARING (FW_FAULT_LINK_SILENCE | FW_FAULT_BAD_FRAMES | FW_FAULT_WALL_GUARD)
+
+typedef enum {
+    FW_EV_HELLO,
+    FW_EV_CONFIG_OK,
+    FW_EV_CONFIG_REJECTED,
+    FW_EV_SAFE_ENTER,
+    FW_EV_SAFE_EXIT
+} fw_event_t;
+
+typedef enum { FW_OK = 0, FW_ERR_LENGTH = -1, FW_ERR_UNKNOWN_ID = -2, FW_ERR_SEND = -3 } fw_status_t;
+
+typedef struct {
+    float zero_counts;    /* ADC count at 0 deg / 0 A */
+    float per_count;      /* deg per count (pot) or A per count (current) */
+} fw_calib_t;
+
+typedef struct {
+    ctl_pid_gains_t pid;
+    fw_calib_t pot[2];
+    fw_calib_t cur[2];
+    motor_model_t motor;
+    float tau_max;         /* N.m */
+    float speed_filter_hz; /* derivative low-pass cut-off */
+    float q_min_deg[2];
+    float q_max_deg[2];
+    float pot_rail_margin; /* counts from either rail that mean open/short */
+    float current_max_a;   /* |I| above this is implausible */
+} fw_params_t;
+
+typedef struct {
+    const fw_io_t *io;
+    void (*on_event)(void *ctx, fw_event_t ev, uint32_t tick, uint16_t faults);
+    void *event_ctx;
+
+    /* handshake and configuration */
+    uint8_t pacing;          /* 0 lockstep, 1 real time (HELLO) */
+    uint16_t tick_rate_hz;
+    uint8_t controller;
+    uint8_t period_ticks;
+    uint16_t link_timeout_ms;
+    uint8_t bad_frame_limit;
+    uint8_t params_received;
+    uint8_t params_invalid;
+    fw_params_t p;
+    traj_t traj;
+    fw_state_t state;
+
+    /* time */
+    int have_tick;
+    uint32_t tick;           /* unwrapped, relative to the first tick seen */
+    uint16_t tick_raw;       /* last 12-bit value */
+    uint32_t last_sensor_tick;
+    int have_rx_us;
+    uint32_t last_rx_us;
+
+    /* control */
+    ctl_pid_state_t pid;
+    int have_prev;
+    float prev_q[2];
+    float omega_f[2];
+    float alpha;             /* derivative filter coefficient */
+    float duty[2];
+    uint8_t enable;
+    float tau[2];
+    float s[2];
+    float q_d[2];
+
+    /* safety */
+    uint16_t faults;
+    uint8_t recover_count;
+    uint8_t bad_consecutive;
+    uint8_t implausible[4];
+
+    /* counters */
+    uint16_t bad_frames;
+    uint32_t duplicates;
+    uint32_t stale;
+} fw_t;
+
+void fw_init(fw_t *fw, const fw_io_t *io);
+/* One decoded catalogue message. now_us: the port's monotonic clock. */
+fw_status_t fw_on_message(fw_t *fw, uint16_t id, const uint8_t *payload, size_t len,
+                          uint32_t now_us);
+/* The port's framing layer found garbage, a bad CRC or a bad length. */
+void fw_on_bad_frame(fw_t *fw);
+/* Called by the port at least every millisecond: the wall-clock watchdog. */
+void fw_poll(fw_t *fw, uint32_t now_us);
+
+#endif /* FW_H */

@@ -1,0 +1,38 @@
+/*
+ * Compile-time options of the portable firmware core. One header, so a
+ * port can override any of them with -D on its compiler line.
+ */
+#ifndef FW_CONFIG_H
+#define FW_CONFIG_H
+
+#define FW_PROTOCOL_VERSION 1u
+#define FW_VERSION_MAJOR 0u
+#define FW_VERSION_MINOR 1u
+#define FW_VERSION_PATCH 0u
+
+#ifndef FW_MAX_WAYPOINTS
+#define FW_MAX_WAYPOINTS 64u
+#endif
+
+/* Consecutive good SENSOR frames needed to leave a self-clearing safe state. */
+#ifndef FW_RECOVER_FRAMES
+#define FW_RECOVER_FRAMES 20u
+#endif
+
+/* Consecutive implausible samples before the implausible-reading reaction. */
+#ifndef FW_IMPLAUSIBLE_DEBOUNCE
+#define FW_IMPLAUSIBLE_DEBOUNCE 3u
+#endif
+
+/*
+ * In lockstep the link-silence watchdog counts simulated ticks (SENSOR and
+ * CLOCK frames); the port's wall clock only guards against a rig that is
+ * gone altogether, with this much larger timeout (see docs/protocol.md).
+ */
+#ifndef FW_LOCKSTEP_WALL_GUARD_MS
+#define FW_LOCKSTEP_WALL_GUARD_MS 3000u
+#endif
+
+#define FW_ADC_MAX 4095u
+
+#endif /* FW_CONFIG_H */

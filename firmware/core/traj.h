@@ -1,0 +1,37 @@
+/*
+ * Sigmoid therapy trajectory (seed-1 eq. 14-18, closed form of
+ * spec/controllers.md): between waypoints (t_k, zeta_0) and
+ * (t_k+1, zeta_f) a logistic segment normalised to hit both ends.
+ */
+#ifndef TRAJ_H
+#define TRAJ_H
+
+#include <stdint.h>
+
+#include "fw_config.h"
+
+typedef struct {
+    float t;     /* s from the start of the therapy */
+    float q[2];  /* rad */
+} traj_waypoint_t;
+
+typedef struct {
+    traj_waypoint_t wp[FW_MAX_WAYPOINTS];
+    uint8_t n;
+    float steepness; /* a, dimensionless, default 10 */
+} traj_t;
+
+typedef struct {
+    float q[2];   /* rad */
+    float dq[2];  /* rad/s */
+    float ddq[2]; /* rad/s^2 */
+} traj_sample_t;
+
+void traj_init(traj_t *tr);
+/* Returns 0, or -1 if index is out of range. */
+int traj_set_waypoint(traj_t *tr, uint8_t index, float t, float q1, float q2);
+/* Waypoint times must be strictly increasing: returns 0 or -1. */
+int traj_validate(const traj_t *tr, uint8_t n);
+void traj_eval(const traj_t *tr, float t, traj_sample_t *out);
+
+#endif /* TRAJ_H */

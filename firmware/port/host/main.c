@@ -1,0 +1,213 @@
+/*
+ * Host port: the portable core on Linux, talking the serial framing over a
+ * pty (or any tty) given on the command line. The rig creates the pty pair
+ * and passes the slave's path:
+ *
+ *     orthosis --device /dev/pts/7 [--quiet]
+ *
+ * Clock: CLOCK_MONOTONIC, used only by the wall-clock watchdog (fw_poll);
+ * the control loop is driven by the rig's ticks. Exits 0 when the rig
+ * closes the link or on SIGTERM/SIGINT, 2 on bad usage, 3 when the device
+ * cannot be opened, 4 on an I/O error.
+ */
+#define _POSIX_C_SOURCE 200809L
+#define _DEFAULT_SOURCE
+
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+#ifdef __linux__
+#include <sys/prctl.h>
+#endif
+
+#include "../../core/frame.h"
+#include "../../core/fw.h"
+
+typedef struct {
+    int fd;
+    uint8_t tx[1024];
+    size_t tx_n;
+    fw_t fw;
+    int quiet;
+} host_t;
+
+static volatile sig_atomic_t g_stop = 0;
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    g_stop = 1;
+}
+
+static uint32_t now_us(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint32_t)((uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u);
+}
+
+static hal_status_t host_send(void *ctx, uint16_t id, const uint8_t *payload, size_t len)
+{
+    host_t *h = (host_t *)ctx;
+    if (h->tx_n + FRAME_MAX_ENCODED > sizeof(h->tx)) {
+        return HAL_ERR_FULL;
+    }
+    h->tx_n += frame_encode(id, payload, len, &h->tx[h->tx_n]);
+    return HAL_OK;
+}
+
+static int flush_tx(host_t *h)
+{
+    size_t off = 0;
+    while (off < h->tx_n) {
+        const ssize_t w = write(h->fd, &h->tx[off], h->tx_n - off);
+        if (w < 0) {
+            if (errno == EINTR || errno == EAGAIN) {
+                continue;
+            }
+            return -1;
+        }
+        off += (size_t)w;
+    }
+    h->tx_n = 0;
+    return 0;
+}
+
+static void on_frame(void *ctx, uint16_t id, const uint8_t *payload, size_t len)
+{
+    host_t *h = (host_t *)ctx;
+    (void)fw_on_message(&h->fw, id, payload, len, now_us());
+}
+
+static void on_frame_error(void *ctx)
+{
+    host_t *h = (host_t *)ctx;
+    fw_on_bad_frame(&h->fw);
+}
+
+static void on_event(void *ctx, fw_event_t ev, uint32_t tick, uint16_t faults)
+{
+    const host_t *h = (const host_t *)ctx;
+    static const char *const names[] = {"hello", "config accepted", "config rejected",
+                                        "safe state entered", "safe state left"};
+    if (!h->quiet || ev == FW_EV_SAFE_ENTER || ev == FW_EV_CONFIG_REJECTED) {
+        fprintf(stderr, "orthosis: %s at tick %lu (faults 0x%04x)\n", names[ev],
+                (unsigned long)tick, (unsigned)faults);
+    }
+}
+
+static int open_device(const char *path)
+{
+    struct termios tio;
+    const int fd = open(path, O_RDWR | O_NOCTTY);
+    if (fd < 0) {
+        return -1;
+    }
+    if (tcgetattr(fd, &tio) == 0) {
+        cfmakeraw(&tio);
+        tio.c_cc[VMIN] = 1;
+        tio.c_cc[VTIME] = 0;
+        (void)tcsetattr(fd, TCSANOW, &tio);
+    }
+    return fd;
+}
+
+int main(int argc, char **argv)
+{
+    static host_t h;
+    static frame_decoder_t dec;
+    fw_io_t io;
+    const char *device = NULL;
+    struct sigaction sa;
+    int i;
+
+    for (i = 1; i < argc; ++i) {
+        if (strcmp(argv[i], "--device") == 0 && i + 1 < argc) {
+            device = argv[++i];
+        } else if (strcmp(argv[i], "--quiet") == 0) {
+            h.quiet = 1;
+        } else {
+            fprintf(stderr, "usage: %s --device PATH [--quiet]\n", argv[0]);
+            return 2;
+        }
+    }
+    if (device == NULL) {
+        fprintf(stderr, "usage: %s --device PATH [--quiet]\n", argv[0]);
+        return 2;
+    }
+#ifdef __linux__
+    /* never outlive the rig */
+    (void)prctl(PR_SET_PDEATHSIG, SIGTERM);
+#endif
+    memset(&sa, 0, sizeof(sa));
+    sa.sa_handler = on_signal;
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+
+    h.fd = open_device(device);
+    if (h.fd < 0) {
+        fprintf(stderr, "orthosis: cannot open %s: %s\n", device, strerror(errno));
+        return 3;
+    }
+    io.ctx = &h;
+    io.send = host_send;
+    fw_init(&h.fw, &io);
+    h.fw.on_event = on_event;
+    h.fw.event_ctx = &h;
+    frame_decoder_init(&dec, on_frame, on_frame_error, &h);
+    if (!h.quiet) {
+        fprintf(stderr, "orthosis: firmware %u.%u.%u, protocol %u, on %s\n", FW_VERSION_MAJOR,
+                FW_VERSION_MINOR, FW_VERSION_PATCH, FW_PROTOCOL_VERSION, device);
+    }
+
+    while (!g_stop) {
+        struct pollfd pfd;
+        int r;
+        pfd.fd = h.fd;
+        pfd.events = POLLIN;
+        pfd.revents = 0;
+        r = poll(&pfd, 1, 1);
+        if (r < 0) {
+            if (errno == EINTR) {
+                continue;
+            }
+            fprintf(stderr, "orthosis: poll: %s\n", strerror(errno));
+            return 4;
+        }
+        if (r > 0 && (pfd.revents & POLLIN)) {
+            uint8_t buf[512];
+            const ssize_t n = read(h.fd, buf, sizeof(buf));
+            if (n > 0) {
+                frame_decoder_feed(&dec, buf, (size_t)n);
+            } else if (n == 0 || errno == EIO) {
+                break; /* the rig closed its end */
+            } else if (errno != EINTR && errno != EAGAIN) {
+                fprintf(stderr, "orthosis: read: %s\n", strerror(errno));
+                return 4;
+            }
+        } else if (r > 0 && (pfd.revents & (POLLHUP | POLLERR))) {
+            break;
+        }
+        fw_poll(&h.fw, now_us());
+        if (h.tx_n > 0u && flush_tx(&h) != 0) {
+            if (errno == EIO) {
+                break;
+            }
+            fprintf(stderr, "orthosis: write: %s\n", strerror(errno));
+            return 4;
+        }
+    }
+    if (!h.quiet) {
+        fprintf(stderr, "orthosis: link closed, %lu bad frames, exiting\n",
+                (unsigned long)h.fw.bad_frames);
+    }
+    close(h.fd);
+    return 0;
+}

@@ -1,0 +1,147 @@
+"""The message catalogue: ``catalogue.dbc`` loaded by cantools, plus fast codecs.
+
+cantools is the reference encoder. On the 1 kHz path the rig uses
+:class:`MessageCodec`, compiled once from the same DBC signal layout and
+tested against cantools (tests/test_catalogue.py); it works on raw
+(unscaled) integers, and :meth:`MessageCodec.scale` gives the physical value.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import cantools
+import cantools.database
+
+DBC_PATH = Path(__file__).with_name("catalogue.dbc")
+PROTOCOL_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """Bit position of one little-endian signal."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    is_float: bool
+    scale: float
+    offset: float
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+
+class MessageCodec:
+    """Raw-integer encoder/decoder of one catalogue message.
+
+    ``encode(*raw)`` takes the raw signal values in DBC order and returns the
+    payload; ``decode(payload)`` returns them as a tuple. Float signals
+    (IEEE-754 single) are passed as Python floats.
+    """
+
+    __slots__ = ("frame_id", "index", "length", "name", "signals", "_layout")
+
+    def __init__(self, name: str, frame_id: int, length: int, signals: list[SignalLayout]) -> None:
+        self.name = name
+        self.frame_id = frame_id
+        self.length = length
+        self.signals = tuple(signals)
+        self.index = {s.name: i for i, s in enumerate(signals)}
+        self._layout = tuple((s.start, s.mask, s.signed, s.is_float, s.length) for s in signals)
+
+    def encode(self, *raw: float) -> bytes:
+        if len(raw) != len(self._layout):
+            raise ValueError(
+                f"{self.name} takes {len(self._layout)} signals "
+                f"({', '.join(s.name for s in self.signals)}), got {len(raw)}"
+            )
+        acc = 0
+        for (start, mask, _signed, is_float, _n), v in zip(self._layout, raw, strict=True):
+            if is_float:
+                iv = struct.unpack("<I", struct.pack("<f", v))[0]
+            else:
+                iv = int(v)
+            acc |= (iv & mask) << start
+        return acc.to_bytes(self.length, "little")
+
+    def decode(self, payload: bytes) -> tuple[float, ...]:
+        acc = int.from_bytes(payload, "little")
+        out: list[float] = []
+        for start, mask, signed, is_float, n in self._layout:
+            v = (acc >> start) & mask
+            if is_float:
+                out.append(struct.unpack("<f", struct.pack("<I", v))[0])
+            elif signed and v >> (n - 1):
+                out.append(v - (1 << n))
+            else:
+                out.append(v)
+        return tuple(out)
+
+    def scale(self, name: str, raw: float) -> float:
+        """Physical value of signal ``name`` from its raw value."""
+        s = self.signals[self.index[name]]
+        return raw * s.scale + s.offset
+
+    def raw(self, name: str, value: float) -> int:
+        """Raw integer of signal ``name`` for a physical value (rounded, clamped)."""
+        s = self.signals[self.index[name]]
+        r = round((value - s.offset) / s.scale)
+        if s.signed:
+            lo, hi = -(1 << (s.length - 1)), (1 << (s.length - 1)) - 1
+        else:
+            lo, hi = 0, s.mask
+        return max(lo, min(hi, r))
+
+
+class Catalogue:
+    """Every message of the DBC, by name and by id."""
+
+    def __init__(self, db: cantools.database.can.Database) -> None:
+        self.db = db
+        self.by_name: dict[str, MessageCodec] = {}
+        self.by_id: dict[int, MessageCodec] = {}
+        for m in db.messages:
+            layout = []
+            for s in m.signals:
+                if s.byte_order != "little_endian":
+                    raise ValueError(f"{m.name}.{s.name}: only little-endian signals are supported")
+                layout.append(
+                    SignalLayout(
+                        s.name, s.start, s.length, s.is_signed, s.is_float, float(s.scale), float(s.offset)
+                    )
+                )
+            codec = MessageCodec(m.name, m.frame_id, m.length, layout)
+            self.by_name[m.name] = codec
+            self.by_id[m.frame_id] = codec
+
+    def __getitem__(self, name: str) -> MessageCodec:
+        return self.by_name[name]
+
+    @property
+    def lengths(self) -> dict[int, int]:
+        return {i: c.length for i, c in self.by_id.items()}
+
+    def choices(self, message: str, signal: str) -> dict[str, int]:
+        """Named values of a signal (DBC VAL_), name -> number."""
+        sig = self.db.get_message_by_name(message).get_signal_by_name(signal)
+        return {str(v): int(k) for k, v in (sig.choices or {}).items()}
+
+    def encode_physical(self, message: str, values: dict[str, Any]) -> bytes:
+        """Encode physical values through cantools (handshake path, not the hot path)."""
+        return bytes(self.db.get_message_by_name(message).encode(values))
+
+    def decode_physical(self, message_id: int, payload: bytes) -> dict[str, Any]:
+        return dict(self.db.decode_message(message_id, payload, decode_choices=False))
+
+
+@cache
+def load_catalogue(path: Path = DBC_PATH) -> Catalogue:
+    """Load (once) and check the catalogue."""
+    return Catalogue(cantools.database.load_file(str(path), strict=True))  # type: ignore[arg-type]

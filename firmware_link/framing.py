@@ -1,0 +1,117 @@
+"""Serial framing: ``COBS(id || payload || CRC-16) 0x00`` (docs/protocol.md).
+
+The CRC is CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over id || payload,
+sent low byte first; ``binascii.crc_hqx`` computes it in C.
+"""
+
+from __future__ import annotations
+
+from binascii import crc_hqx
+from collections.abc import Mapping
+
+from firmware_link.cobs import cobs_decode, cobs_encode
+from firmware_link.errors import FramingError
+
+MAX_PAYLOAD = 16
+#: id + payload + CRC + COBS code bytes + delimiter, for MAX_PAYLOAD
+MAX_ENCODED = 1 + MAX_PAYLOAD + 2 + 2 + 1
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE of ``data``."""
+    return crc_hqx(data, 0xFFFF)
+
+
+def encode_frame(msg_id: int, payload: bytes) -> bytes:
+    """One framed message, delimiter included."""
+    if not 0 <= msg_id <= 0xFF:
+        raise ValueError(f"message id {msg_id:#x} does not fit the serial id byte (0..0xff)")
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    raw = bytes((msg_id,)) + payload
+    return cobs_encode(raw + crc_hqx(raw, 0xFFFF).to_bytes(2, "little")) + b"\x00"
+
+
+def decode_frame(block: bytes) -> tuple[int, bytes]:
+    """Decode one block between delimiters into (id, payload)."""
+    raw = cobs_decode(block)
+    if len(raw) < 3:
+        raise FramingError(f"frame of {len(raw)} bytes is shorter than id + CRC")
+    if crc_hqx(raw[:-2], 0xFFFF) != int.from_bytes(raw[-2:], "little"):
+        raise FramingError("CRC mismatch")
+    return raw[0], raw[1:-2]
+
+
+class FrameDecoder:
+    """Stream decoder: feed bytes, get messages; garbage is counted and skipped.
+
+    Parameters
+    ----------
+    lengths
+        Expected payload length per message id (from the catalogue). A frame
+        with an unknown id or a wrong length is counted and dropped.
+    """
+
+    __slots__ = (
+        "_buf",
+        "_lengths",
+        "cobs_errors",
+        "crc_errors",
+        "frames",
+        "length_errors",
+        "overflows",
+        "unknown_ids",
+    )
+
+    def __init__(self, lengths: Mapping[int, int]) -> None:
+        self._lengths = dict(lengths)
+        self._buf = b""
+        self.frames = 0
+        self.crc_errors = 0
+        self.cobs_errors = 0
+        self.length_errors = 0
+        self.unknown_ids = 0
+        self.overflows = 0
+
+    @property
+    def bad_frames(self) -> int:
+        """Every frame that was dropped, whatever the reason."""
+        return (
+            self.crc_errors + self.cobs_errors + self.length_errors + self.unknown_ids + self.overflows
+        )
+
+    def feed(self, data: bytes) -> list[tuple[int, bytes]]:
+        """Consume ``data``; return the complete, valid messages in order."""
+        parts = (self._buf + data).split(b"\x00")
+        self._buf = parts.pop()
+        if len(self._buf) > MAX_ENCODED:
+            # no delimiter in sight: drop it, resynchronise at the next 0x00
+            self.overflows += 1
+            self._buf = b""
+        out: list[tuple[int, bytes]] = []
+        lengths = self._lengths
+        for block in parts:
+            if not block:
+                continue
+            if len(block) > MAX_ENCODED:
+                self.overflows += 1
+                continue
+            try:
+                raw = cobs_decode(block)
+            except FramingError:
+                self.cobs_errors += 1
+                continue
+            if len(raw) < 3 or crc_hqx(raw[:-2], 0xFFFF) != raw[-2] | (raw[-1] << 8):
+                self.crc_errors += 1
+                continue
+            msg_id = raw[0]
+            want = lengths.get(msg_id)
+            if want is None:
+                self.unknown_ids += 1
+                continue
+            if len(raw) - 3 != want:
+                self.length_errors += 1
+                continue
+            self.frames += 1
+            out.append((msg_id, raw[1:-2]))
+        return out

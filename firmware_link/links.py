@@ -1,0 +1,334 @@
+"""Links to the firmware, opened by URL.
+
+URL grammar (each option is checked; an unknown one is refused):
+
+``pty``
+    A pseudo-terminal pair created by the rig; the firmware opens
+    :attr:`PtyLink.slave_path`. No baud rate: the kernel's tty layer is the wire.
+``serial:///dev/ttyACM0?baud=921600``
+    A serial device through pyserial (a real board on a USB-serial port).
+``loop://?baud=921600``, ``socket://HOST:PORT?baud=…``, ``rfc2217://HOST:PORT?baud=…``
+    Any other pyserial URL handler; ``baud`` is ours, the rest goes to pyserial.
+
+Every link owns its statistics (frames, bytes, CRC errors, drops, round-trip
+time) and refuses, with the arithmetic, a baud rate that cannot carry the
+tick rate (:func:`check_serial_budget`).
+"""
+
+from __future__ import annotations
+
+import array
+import os
+import select
+import termios
+import tty
+from abc import ABC, abstractmethod
+from typing import Any
+from urllib.parse import parse_qsl, urlsplit
+
+from firmware_link.catalogue import Catalogue, load_catalogue
+from firmware_link.errors import BandwidthError, LinkClosedError, LinkError, LinkUrlError
+from firmware_link.framing import FrameDecoder, encode_frame
+
+URL_GRAMMAR = (
+    "pty | serial://DEVICE?baud=N | loop://?baud=N | socket://HOST:PORT?baud=N | "
+    "rfc2217://HOST:PORT?baud=N"
+)
+DEFAULT_BAUD = 921600
+#: share of a serial line's capacity the tick traffic may use
+MAX_UTILISATION = 0.9
+BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
+
+Message = tuple[int, bytes]
+
+
+class LinkStats:
+    """Counters of one link. The decoder's counters are read live."""
+
+    __slots__ = ("_decoder", "drops", "late", "rtt_ns", "rx_bytes", "rx_frames", "tx_bytes", "tx_frames")
+
+    def __init__(self, decoder: FrameDecoder | None = None) -> None:
+        self._decoder = decoder
+        self.tx_frames = 0
+        self.tx_bytes = 0
+        self.rx_frames = 0
+        self.rx_bytes = 0
+        #: commands owed by the firmware that never arrived (set by the loop)
+        self.drops = 0
+        #: commands that arrived for an older tick than the one awaited
+        self.late = 0
+        #: round-trip times, SENSOR written -> COMMAND read (ns, wall clock)
+        self.rtt_ns = array.array("q")
+
+    @property
+    def crc_errors(self) -> int:
+        return self._decoder.crc_errors if self._decoder else 0
+
+    @property
+    def bad_frames(self) -> int:
+        return self._decoder.bad_frames if self._decoder else 0
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "tx_frames": self.tx_frames,
+            "tx_bytes": self.tx_bytes,
+            "rx_frames": self.rx_frames,
+            "rx_bytes": self.rx_bytes,
+            "drops": self.drops,
+            "late": self.late,
+        }
+        dec = self._decoder
+        if dec is not None:
+            d.update(
+                crc_errors=dec.crc_errors,
+                cobs_errors=dec.cobs_errors,
+                length_errors=dec.length_errors,
+                unknown_ids=dec.unknown_ids,
+                overflows=dec.overflows,
+                bad_frames=dec.bad_frames,
+            )
+        d["rtt_us"] = rtt_summary(self.rtt_ns)
+        return d
+
+
+def rtt_summary(rtt_ns: array.array[int]) -> dict[str, float] | None:
+    """Mean, p50, p99 and max of round-trip times, in microseconds."""
+    if not rtt_ns:
+        return None
+    s = sorted(rtt_ns)
+    n = len(s)
+
+    def q(p: float) -> float:
+        return s[min(n - 1, int(p * n))] / 1000.0
+
+    return {"n": n, "mean": sum(s) / n / 1000.0, "p50": q(0.5), "p99": q(0.99), "max": s[-1] / 1000.0}
+
+
+class Link(ABC):
+    """A message link to the firmware. Backends implement the transport only.
+
+    ``send`` and ``recv`` carry catalogue messages as (id, payload); the base
+    class owns the statistics.
+    """
+
+    url: str
+
+    def __init__(self, catalogue: Catalogue | None = None) -> None:
+        self.catalogue = catalogue or load_catalogue()
+        self.closed = False
+
+    @property
+    @abstractmethod
+    def stats(self) -> LinkStats: ...
+
+    @abstractmethod
+    def send(self, msg_id: int, payload: bytes) -> None:
+        """Queue one message for the firmware."""
+
+    @abstractmethod
+    def recv(self, timeout: float | None) -> list[Message]:
+        """Messages that arrive within ``timeout`` s (returns at the first batch; [] on timeout)."""
+
+    @abstractmethod
+    def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int) -> None:
+        """Raise :class:`BandwidthError` when the link cannot carry the traffic."""
+
+    def close(self) -> None:
+        self.closed = True
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def frame_bytes(catalogue: Catalogue, name: str) -> int:
+    """Serial size of one message on the wire: COBS frame with delimiter."""
+    return len(encode_frame(catalogue[name].frame_id, b"\xff" * catalogue[name].length))
+
+
+def check_serial_budget(
+    baud: int, tick_rate_hz: int, control_period_ticks: int, catalogue: Catalogue | None = None
+) -> dict[str, float]:
+    """Bits per second each way at this tick rate; raise BandwidthError if over budget.
+
+    To the firmware: one SENSOR per tick. From it: TELEM_REF, TELEM_CTRL and
+    COMMAND per control step. 8N1 costs 10 bits a byte.
+    """
+    cat = catalogue or load_catalogue()
+    down_bytes = frame_bytes(cat, "SENSOR")
+    up_bytes = sum(frame_bytes(cat, n) for n in ("TELEM_REF", "TELEM_CTRL", "COMMAND"))
+    down = down_bytes * BITS_PER_BYTE * tick_rate_hz
+    up = up_bytes * BITS_PER_BYTE * tick_rate_hz / control_period_ticks
+    worst = max(down, up)
+    if worst > MAX_UTILISATION * baud:
+        need = worst / MAX_UTILISATION
+        raise BandwidthError(
+            f"{baud} baud cannot carry {tick_rate_hz} Hz: each tick sends {down_bytes} bytes "
+            f"(SENSOR) to the firmware and each control step ({control_period_ticks} tick) "
+            f"brings {up_bytes} bytes back (TELEM_REF + TELEM_CTRL + COMMAND); at "
+            f"{BITS_PER_BYTE} bits per byte (8N1) that is {down:.0f} bit/s down and "
+            f"{up:.0f} bit/s up, over {MAX_UTILISATION:.0%} of {baud} = "
+            f"{MAX_UTILISATION * baud:.0f} bit/s. Use at least {need:.0f} baud "
+            f"(e.g. 921600) or a longer control period."
+        )
+    return {"down_bps": down, "up_bps": up, "utilisation": worst / baud}
+
+
+class StreamLink(Link):
+    """Catalogue messages framed with COBS+CRC over a byte stream."""
+
+    def __init__(self, catalogue: Catalogue | None = None, baud: int | None = None) -> None:
+        super().__init__(catalogue)
+        self.baud = baud
+        self.decoder = FrameDecoder(self.catalogue.lengths)
+        self._stats = LinkStats(self.decoder)
+
+    @property
+    def stats(self) -> LinkStats:
+        return self._stats
+
+    @abstractmethod
+    def _write(self, data: bytes) -> None: ...
+
+    @abstractmethod
+    def _read(self, timeout: float | None) -> bytes: ...
+
+    def send(self, msg_id: int, payload: bytes) -> None:
+        frame = encode_frame(msg_id, payload)
+        self._write(frame)
+        st = self._stats
+        st.tx_frames += 1
+        st.tx_bytes += len(frame)
+
+    def send_framed(self, frame: bytes, n_frames: int = 1) -> None:
+        """Write already framed bytes (the 1 kHz path builds its SENSOR frame itself)."""
+        self._write(frame)
+        st = self._stats
+        st.tx_frames += n_frames
+        st.tx_bytes += len(frame)
+
+    def recv(self, timeout: float | None) -> list[Message]:
+        data = self._read(timeout)
+        if not data:
+            return []
+        self._stats.rx_bytes += len(data)
+        msgs = self.decoder.feed(data)
+        self._stats.rx_frames += len(msgs)
+        return msgs
+
+    def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int) -> None:
+        if self.baud is not None:
+            check_serial_budget(self.baud, tick_rate_hz, control_period_ticks, self.catalogue)
+
+
+class PtyLink(StreamLink):
+    """A pty pair made by the rig; the firmware opens ``slave_path``."""
+
+    def __init__(self, catalogue: Catalogue | None = None) -> None:
+        super().__init__(catalogue, baud=None)
+        self.master, self._slave = os.openpty()
+        for fd in (self.master, self._slave):
+            tty.setraw(fd, termios.TCSANOW)
+        self.slave_path = os.ttyname(self._slave)
+        self.url = f"pty://{self.slave_path}"
+        self._poll = select.poll()
+        self._poll.register(self.master, select.POLLIN)
+
+    def release_slave(self) -> None:
+        """Close the rig's copy of the slave once the firmware holds it, so
+        that the firmware's exit shows up here as a hang-up."""
+        if self._slave >= 0:
+            os.close(self._slave)
+            self._slave = -1
+
+    def fileno(self) -> int:
+        return self.master
+
+    def _write(self, data: bytes) -> None:
+        try:
+            n = os.write(self.master, data)
+            while n < len(data):
+                data = data[n:]
+                n = os.write(self.master, data)
+        except OSError as err:
+            raise LinkClosedError(f"pty {self.slave_path}: write failed: {err}") from err
+
+    def _read(self, timeout: float | None) -> bytes:
+        ms = -1 if timeout is None else max(0, int(timeout * 1000.0 + 0.999))
+        if not self._poll.poll(ms):
+            return b""
+        try:
+            return os.read(self.master, 4096)
+        except OSError as err:  # EIO: every slave fd is closed, the firmware is gone
+            raise LinkClosedError(f"pty {self.slave_path}: the other end closed ({err})") from err
+
+    def close(self) -> None:
+        if not self.closed:
+            self.release_slave()
+            os.close(self.master)
+        super().close()
+
+
+class PySerialLink(StreamLink):
+    """Any pyserial URL or device path, at a given baud rate."""
+
+    def __init__(self, url: str, port: str, baud: int, catalogue: Catalogue | None = None) -> None:
+        import serial  # pyserial
+
+        super().__init__(catalogue, baud=baud)
+        self.url = url
+        try:
+            self._ser = serial.serial_for_url(port, baudrate=baud, timeout=0)
+        except (serial.SerialException, ValueError) as err:
+            raise LinkError(f"cannot open {url}: {err}") from err
+
+    def _write(self, data: bytes) -> None:
+        self._ser.write(data)
+
+    def _read(self, timeout: float | None) -> bytes:
+        self._ser.timeout = timeout
+        first = self._ser.read(1)
+        if not first:
+            return b""
+        waiting = self._ser.in_waiting
+        return first + (self._ser.read(waiting) if waiting else b"")
+
+    def close(self) -> None:
+        if not self.closed:
+            self._ser.close()
+        super().close()
+
+
+_PYSERIAL_SCHEMES = ("loop", "socket", "rfc2217", "spy", "alt", "hwgrep")
+
+
+def open_link(url: str, catalogue: Catalogue | None = None) -> StreamLink:
+    """Open a link from its URL (grammar in the module docstring)."""
+    if url in ("pty", "pty://"):
+        return PtyLink(catalogue)
+    parts = urlsplit(url)
+    scheme = parts.scheme
+    opts = dict(parse_qsl(parts.query, keep_blank_values=True))
+    baud = DEFAULT_BAUD
+    if "baud" in opts:
+        try:
+            baud = int(opts.pop("baud"))
+        except ValueError:
+            raise LinkUrlError(f"{url}: baud must be an integer, e.g. ?baud=921600") from None
+        if baud <= 0:
+            raise LinkUrlError(f"{url}: baud must be positive")
+    if scheme == "serial":
+        if opts:
+            raise LinkUrlError(f"{url}: unknown option(s) {', '.join(opts)}; grammar: {URL_GRAMMAR}")
+        if not parts.path:
+            raise LinkUrlError(f"{url}: no device path; e.g. serial:///dev/ttyACM0?baud=921600")
+        return PySerialLink(url, parts.path, baud, catalogue)
+    if scheme in _PYSERIAL_SCHEMES:
+        rest = "&".join(f"{k}={v}" if v else k for k, v in opts.items())
+        port = f"{scheme}://{parts.netloc}{parts.path}" + (f"?{rest}" if rest else "")
+        return PySerialLink(url, port, baud, catalogue)
+    if not scheme and url.startswith("/dev/"):
+        return PySerialLink(url, url, baud, catalogue)
+    raise LinkUrlError(f"{url!r}: unknown link; grammar: {URL_GRAMMAR}")
