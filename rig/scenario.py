@@ -1,0 +1,282 @@
+"""Scenario files (TOML): what a run does, validated before anything starts.
+
+Every error names the file, the dotted field path and the expected form,
+e.g. ``scenarios/x.toml: firmware.control_period_ms: expected an integer
+from 1 to 255, got 0``. Unknown keys are refused with the known ones listed.
+See docs/scenarios.md for the schema.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rig.errors import ScenarioError
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+DEFAULT_SCENARIO = SCENARIO_DIR / "lateral_bending.toml"
+
+
+@dataclass
+class ControllerConfig:
+    name: str = "PID"
+    kp: tuple[float, float] = (4.0, 4.0)
+    ki: tuple[float, float] = (20.0, 20.0)
+    kd: tuple[float, float] = (0.08, 0.08)
+    speed_filter_hz: float = 25.0
+    backemf_comp: bool = True
+
+
+@dataclass
+class FirmwareConfig:
+    control_period_ms: int = 1
+    link_timeout_ms: int = 50
+    bad_frame_limit: int = 10
+    latency_ticks: int = 1
+    command_timeout_s: float = 2.0
+
+
+@dataclass
+class FixtureConfig:
+    type: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Scenario:
+    path: Path
+    text: str
+    name: str
+    description: str
+    duration: float
+    seed: int
+    profile: str
+    tick_rate_hz: int
+    firmware: FirmwareConfig
+    controller: ControllerConfig
+    steepness: float
+    waypoints: list[tuple[float, float, float]]  # (s, deg, deg)
+    fixtures: list[FixtureConfig]
+    initial_q_deg: tuple[float, float]
+    max_rmse_deg: float | None
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration * self.tick_rate_hz))
+
+
+class _Reader:
+    """Walks one table, checking each key; reports the dotted path on error."""
+
+    def __init__(self, path: Path, where: str, table: Any) -> None:
+        self.path = path
+        self.where = where
+        if not isinstance(table, dict):
+            self.fail("", "a table", table)
+        self.table: dict[str, Any] = table
+        self.used: set[str] = set()
+
+    def fail(self, key: str, expected: str, got: Any) -> None:
+        dotted = f"{self.where}.{key}" if key else self.where
+        raise ScenarioError(f"{self.path}: {dotted}: expected {expected}, got {got!r}")
+
+    def get(self, key: str, default: Any, check: Callable[[Any], bool], expected: str) -> Any:
+        self.used.add(key)
+        if key not in self.table:
+            if default is _REQUIRED:
+                raise ScenarioError(f"{self.path}: {self.where}.{key}: missing; expected {expected}")
+            return default
+        v = self.table[key]
+        if not check(v):
+            self.fail(key, expected, v)
+        return v
+
+    def number(self, key: str, default: Any, lo: float | None = None, hi: float | None = None,
+               lo_open: bool = False) -> float:
+        def ok(v: Any) -> bool:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                return False
+            if lo is not None and (v <= lo if lo_open else v < lo):
+                return False
+            return not (hi is not None and v > hi)
+        rng = _range_text(lo, hi, lo_open)
+        return float(self.get(key, default, ok, f"a number{rng}"))
+
+    def integer(self, key: str, default: Any, lo: int, hi: int) -> int:
+        return int(self.get(key, default,
+                            lambda v: isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi,
+                            f"an integer from {lo} to {hi}"))
+
+    def pair(self, key: str, default: Any, lo: float | None = None) -> tuple[float, float]:
+        def ok(v: Any) -> bool:
+            return (isinstance(v, list) and len(v) == 2
+                    and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                            and (lo is None or x >= lo) for x in v))
+        v = self.get(key, default, ok, "a list of 2 numbers, one per joint"
+                     + (f", each >= {lo}" if lo is not None else ""))
+        return (float(v[0]), float(v[1]))
+
+    def string(self, key: str, default: Any, choices: tuple[str, ...] | None = None) -> str:
+        exp = f"one of {', '.join(repr(c) for c in choices)}" if choices else "a string"
+        return str(self.get(key, default,
+                            lambda v: isinstance(v, str) and (choices is None or v in choices), exp))
+
+    def boolean(self, key: str, default: bool) -> bool:
+        return bool(self.get(key, default, lambda v: isinstance(v, bool), "true or false"))
+
+    def done(self) -> None:
+        extra = sorted(set(self.table) - self.used)
+        if extra:
+            known = ", ".join(sorted(self.used))
+            raise ScenarioError(
+                f"{self.path}: {self.where}.{extra[0]}: unknown key; known keys here: {known}")
+
+
+_REQUIRED = object()
+
+
+def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
+    if lo is not None and hi is not None:
+        return f" from {lo} to {hi}"
+    if lo is not None:
+        return f" {'>' if lo_open else '>='} {lo}"
+    if hi is not None:
+        return f" <= {hi}"
+    return ""
+
+
+FIXTURE_TYPES = {"spring_phantom": ("stiffness", "rest_length", "anchor", "attachment")}
+CONTROLLERS = ("PID",)
+SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "initial", "pass")
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Parse and validate a scenario file."""
+    p = Path(path)
+    if not p.is_file():
+        cand = SCENARIO_DIR / f"{path}.toml"
+        if cand.is_file():
+            p = cand
+        else:
+            raise ScenarioError(f"{path}: no such scenario file (try `rig list`)")
+    text = p.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{p}: TOML syntax error: {err}") from err
+    for key in data:
+        if key not in SECTIONS:
+            raise ScenarioError(f"{p}: {key}: unknown section; known: {', '.join(SECTIONS)}")
+
+    s = _Reader(p, "scenario", data.get("scenario", {}))
+    name = s.string("name", p.stem)
+    description = s.string("description", "")
+    duration = s.number("duration", _REQUIRED, lo=0.0, lo_open=True, hi=86400.0)
+    seed = s.integer("seed", 0, 0, 2**32 - 1)
+    profile = s.string("profile", "cervical_orthosis")
+    rate = s.integer("tick_rate_hz", 1000, 1, 10000)
+    s.done()
+
+    f = _Reader(p, "firmware", data.get("firmware", {}))
+    fw = FirmwareConfig(
+        control_period_ms=f.integer("control_period_ms", 1, 1, 255),
+        link_timeout_ms=f.integer("link_timeout_ms", 50, 1, 65535),
+        bad_frame_limit=f.integer("bad_frame_limit", 10, 1, 255),
+        latency_ticks=f.integer("latency_ticks", 1, 0, 100),
+        command_timeout_s=f.number("command_timeout_s", 2.0, lo=0.0, lo_open=True, hi=600.0),
+    )
+    f.done()
+    if (fw.control_period_ms * rate) % 1000:
+        raise ScenarioError(
+            f"{p}: firmware.control_period_ms: {fw.control_period_ms} ms is not a whole number "
+            f"of {rate} Hz ticks")
+
+    c = _Reader(p, "controller", data.get("controller", {}))
+    ctl = ControllerConfig(
+        name=c.string("name", "PID", CONTROLLERS),
+        kp=c.pair("kp", [4.0, 4.0], lo=0.0),
+        ki=c.pair("ki", [20.0, 20.0], lo=0.0),
+        kd=c.pair("kd", [0.08, 0.08], lo=0.0),
+        speed_filter_hz=c.number("speed_filter_hz", 25.0, lo=0.0, lo_open=True, hi=rate / 2),
+        backemf_comp=c.boolean("backemf_comp", True),
+    )
+    c.done()
+
+    t = _Reader(p, "therapy", data.get("therapy", {}))
+    steep = t.number("steepness", 10.0, lo=0.0, lo_open=True, hi=100.0)
+
+    def wp_ok(v: Any) -> bool:
+        return isinstance(v, list) and 1 <= len(v) <= 64 and all(
+            isinstance(w, list) and len(w) == 3
+            and all(isinstance(x, int | float) and not isinstance(x, bool) for x in w) for w in v)
+
+    wps_raw = t.get("waypoints", [[0.0, 0.0, 0.0]], wp_ok,
+                    "a list of 1 to 64 waypoints [t_s, q1_deg, q2_deg]")
+    t.done()
+    wps = [(float(w[0]), float(w[1]), float(w[2])) for w in wps_raw]
+    for i in range(1, len(wps)):
+        if wps[i][0] <= wps[i - 1][0]:
+            raise ScenarioError(
+                f"{p}: therapy.waypoints[{i}]: time {wps[i][0]} s is not after "
+                f"{wps[i - 1][0]} s; waypoint times must increase")
+    for i, w in enumerate(wps):
+        if not 0.0 <= w[0] <= 16777.0:
+            raise ScenarioError(f"{p}: therapy.waypoints[{i}]: time must be within 0..16777 s, got {w[0]}")
+        if abs(w[1]) > 90 or abs(w[2]) > 90:
+            raise ScenarioError(f"{p}: therapy.waypoints[{i}]: angles must be within +-90 deg, got {w[1:]}")
+
+    fixtures: list[FixtureConfig] = []
+    raw_fx = data.get("fixtures", [])
+    if not isinstance(raw_fx, list):
+        raise ScenarioError(f"{p}: fixtures: expected an array of tables [[fixtures]]")
+    for i, fx in enumerate(raw_fx):
+        r = _Reader(p, f"fixtures[{i}]", fx)
+        kind = r.string("type", _REQUIRED, tuple(FIXTURE_TYPES))
+        params: dict[str, Any] = {}
+        for key in FIXTURE_TYPES[kind]:
+            if key in ("anchor", "attachment"):
+                if key in fx:
+                    v = r.get(key, None, lambda v: isinstance(v, list) and len(v) == 3
+                              and all(isinstance(x, int | float) for x in v), "a list of 3 numbers (m)")
+                    params[key] = tuple(float(x) for x in v)
+                else:
+                    r.used.add(key)
+            elif key in fx:
+                params[key] = r.number(key, None, lo=0.0)
+            else:
+                r.used.add(key)
+        r.done()
+        fixtures.append(FixtureConfig(kind, params))
+
+    ini = _Reader(p, "initial", data.get("initial", {}))
+    q0 = ini.pair("q_deg", [0.0, 0.0])
+    ini.done()
+
+    pa = _Reader(p, "pass", data.get("pass", {}))
+    max_rmse = pa.get("max_rmse_deg", None,
+                      lambda v: isinstance(v, int | float) and not isinstance(v, bool) and v > 0,
+                      "a positive number (deg)")
+    pa.done()
+
+    return Scenario(
+        path=p, text=text, name=name, description=description, duration=duration, seed=seed,
+        profile=profile, tick_rate_hz=rate, firmware=fw, controller=ctl, steepness=steep,
+        waypoints=wps, fixtures=fixtures, initial_q_deg=q0,
+        max_rmse_deg=float(max_rmse) if max_rmse is not None else None,
+    )
+
+
+def list_scenarios(directory: Path = SCENARIO_DIR) -> list[tuple[str, str]]:
+    """(name, description) of every scenario file in ``directory``."""
+    out = []
+    for f in sorted(directory.glob("*.toml")):
+        try:
+            sc = load_scenario(f)
+            out.append((f.stem, sc.description))
+        except ScenarioError as err:
+            out.append((f.stem, f"INVALID: {err}"))
+    return out

@@ -1,0 +1,57 @@
+"""Python reference of the firmware's sigmoid therapy planner.
+
+seed-1 eq. 14-18 in the closed form of spec/controllers.md: between
+waypoints (t_k, z0) and (t_k+1, zf), with u = (t - t_k)/(t_k+1 - t_k),
+
+    s(t) = z0 + (zf - z0) (sig(a(u - 1/2)) - sig(-a/2)) / (sig(a/2) - sig(-a/2))
+
+held constant before the first and after the last waypoint. Mirrors
+firmware/core/traj.c (tested back to back).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+
+
+def _sig(x: float) -> float:
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+class SigmoidTrajectory:
+    """Waypoints (t_s, q1_rad, q2_rad) and steepness ``a``."""
+
+    def __init__(self, waypoints: Sequence[tuple[float, float, float]], steepness: float = 10.0) -> None:
+        if not waypoints:
+            raise ValueError("a trajectory needs at least one waypoint")
+        ts = [w[0] for w in waypoints]
+        if any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+            raise ValueError("waypoint times must be strictly increasing")
+        if steepness <= 0:
+            raise ValueError(f"steepness must be > 0, got {steepness}")
+        self.waypoints = [tuple(float(x) for x in w) for w in waypoints]
+        self.times = ts
+        self.a = float(steepness)
+        self._lo = _sig(-0.5 * self.a)
+        self._span = _sig(0.5 * self.a) - self._lo
+
+    def __call__(self, t: float) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((q1, q2), (dq1, dq2)) at time t (rad, rad/s)."""
+        wps = self.waypoints
+        if t <= self.times[0]:
+            w = wps[0]
+            return (w[1], w[2]), (0.0, 0.0)
+        k = bisect.bisect_right(self.times, t) - 1
+        if k >= len(wps) - 1:
+            w = wps[-1]
+            return (w[1], w[2]), (0.0, 0.0)
+        w0, w1 = wps[k], wps[k + 1]
+        period = w1[0] - w0[0]
+        u = (t - w0[0]) / period
+        s = _sig(self.a * (u - 0.5))
+        frac = (s - self._lo) / self._span
+        rate = s * (1.0 - s) * self.a / (self._span * period)
+        d1, d2 = w1[1] - w0[1], w1[2] - w0[2]
+        return (w0[1] + d1 * frac, w0[2] + d2 * frac), (d1 * rate, d2 * rate)

@@ -1,0 +1,159 @@
+"""The orthosis in PyBullet: fixed 1 kHz step, torque control, end stops.
+
+Every PyBullet call passes ``physicsClientId``. The default joint motors
+are replaced by velocity motors with target 0 and a force limit equal to
+the gearbox's Coulomb friction: PyBullet's standard way to get stiction
+(the reaction they apply is recorded as the friction torque).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import pybullet as pb
+
+from sim.fixtures import Fixture
+from sim.urdf import build_urdf
+from virtual_device.motor import MotorParams
+from virtual_device.profile import Profile
+
+
+@dataclass
+class GroundTruth:
+    """Plant state after a step (SI units; never shown to the firmware)."""
+
+    q: tuple[float, float]
+    dq: tuple[float, float]
+    tau_motor: tuple[float, float]
+    tau_ext: tuple[float, float]
+    tau_friction: tuple[float, float]
+    ee: tuple[float, float, float]
+
+
+class Plant:
+    """PyBullet model of the device.
+
+    Parameters
+    ----------
+    profile
+        Device profile (geometry, limits, friction).
+    dt
+        Physics step (s); the rig's tick.
+    gui
+        Open PyBullet's GUI instead of DIRECT.
+    """
+
+    def __init__(self, profile: Profile, dt: float, gui: bool = False,
+                 fixtures: list[Fixture] | None = None) -> None:
+        self.dt = dt
+        self._cid = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self._cid < 0:
+            raise RuntimeError("PyBullet could not connect (GUI needs a display)")
+        cid = self._cid
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "orthosis.urdf"
+            path.write_text(build_urdf(profile))
+            self.body = pb.loadURDF(str(path), useFixedBase=True,
+                                    flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        pb.setGravity(0, 0, -9.81, physicsClientId=cid)
+        pb.setTimeStep(dt, physicsClientId=cid)
+        self.n = pb.getNumJoints(self.body, physicsClientId=cid)
+        self.joints = list(range(self.n))
+        self.link_index = {
+            pb.getJointInfo(self.body, j, physicsClientId=cid)[12].decode(): j for j in self.joints
+        }
+        for j in [-1, *self.joints]:
+            pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0,
+                              jointDamping=0.0, physicsClientId=cid)
+        self.coulomb = [MotorParams.from_profile(profile).coulomb_out] * self.n
+        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
+                                     targetVelocities=[0.0] * self.n, forces=self.coulomb,
+                                     physicsClientId=cid)
+        self.head = self.link_index["head"]
+        self.fixtures: list[tuple[Fixture, int]] = []
+        for f in fixtures or []:
+            self.add_fixture(f)
+        self.t = 0.0
+        self._tau_ext = (0.0, 0.0)
+        self._tau_motor = (0.0, 0.0)
+        self._read()
+
+    def add_fixture(self, fixture: Fixture) -> None:
+        if fixture.link not in self.link_index:
+            raise ValueError(f"fixture link {fixture.link!r} is not a link of the plant "
+                             f"({', '.join(self.link_index)})")
+        self.fixtures.append((fixture, self.link_index[fixture.link]))
+
+    def _read(self) -> None:
+        s = pb.getJointStates(self.body, self.joints, physicsClientId=self._cid)
+        self.q = (s[0][0], s[1][0])
+        self.dq = (s[0][1], s[1][1])
+        self.tau_friction = (s[0][3], s[1][3])
+
+    def reset(self, q: tuple[float, float]) -> None:
+        for j, v in zip(self.joints, q, strict=True):
+            pb.resetJointState(self.body, j, v, 0.0, physicsClientId=self._cid)
+        self._read()
+
+    def _apply_fixtures(self) -> tuple[float, float]:
+        cid = self._cid
+        t1 = t2 = 0.0
+        qs = list(self.q)
+        zeros = [0.0] * self.n
+        for fx, link in self.fixtures:
+            ls = pb.getLinkState(self.body, link, computeForwardKinematics=1, physicsClientId=cid)
+            p, _ = pb.multiplyTransforms(ls[4], ls[5], fx.local_point, (0, 0, 0, 1))
+            f = fx.force(p, self.t)
+            if f == (0.0, 0.0, 0.0):
+                continue
+            pb.applyExternalForce(self.body, link, f, p, pb.WORLD_FRAME, physicsClientId=cid)
+            # local position for the Jacobian is relative to the link's centre of mass
+            local, _ = pb.multiplyTransforms(
+                *pb.invertTransform(ls[0], ls[1]), p, (0, 0, 0, 1))
+            jl, _ = pb.calculateJacobian(self.body, link, local, qs, zeros, zeros,
+                                         physicsClientId=cid)
+            t1 += jl[0][0] * f[0] + jl[1][0] * f[1] + jl[2][0] * f[2]
+            t2 += jl[0][1] * f[0] + jl[1][1] * f[1] + jl[2][1] * f[2]
+        return (t1, t2)
+
+    def step(self, tau: tuple[float, float]) -> None:
+        """Apply motor torques (N.m) and the fixtures' forces for one step."""
+        self._tau_ext = self._apply_fixtures()
+        self._tau_motor = tau
+        pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=tau,
+                                     physicsClientId=self._cid)
+        pb.stepSimulation(physicsClientId=self._cid)
+        self.t += self.dt
+        self._read()
+
+    @property
+    def tau_ext(self) -> tuple[float, float]:
+        """J^T f of the fixtures over the last step (N.m)."""
+        return self._tau_ext
+
+    def end_effector(self) -> tuple[float, float, float]:
+        """World position of the head phantom's centre of mass (m)."""
+        p = pb.getLinkState(self.body, self.head, physicsClientId=self._cid)[0]
+        return (p[0], p[1], p[2])
+
+    def ground_truth(self) -> GroundTruth:
+        return GroundTruth(self.q, self.dq, self._tau_motor, self._tau_ext,
+                           self.tau_friction, self.end_effector())
+
+    def close(self) -> None:
+        if self._cid >= 0:
+            pb.disconnect(physicsClientId=self._cid)
+            self._cid = -1
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown
+            pass
+
+
+def deg(x: float) -> float:
+    return math.degrees(x)

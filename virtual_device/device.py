@@ -1,0 +1,116 @@
+"""The emulated device: per joint an H-bridge, a gearmotor, a potentiometer and
+a current sensor, built from one profile. Plain objects, no physics engine.
+
+ADC channel order (the SENSOR message): pot1, pot2, cur1, cur2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from virtual_device.hbridge import HBridge, HBridgeParams
+from virtual_device.motor import GearMotor, MotorParams
+from virtual_device.noise import NoiseSource
+from virtual_device.profile import Profile
+from virtual_device.sensors import (
+    AdcParams,
+    CurrentSensor,
+    CurrentSensorParams,
+    Potentiometer,
+    PotParams,
+)
+
+
+@dataclass
+class JointHardware:
+    bridge: HBridge
+    motor: GearMotor
+    pot: Potentiometer
+    current_sensor: CurrentSensor
+
+
+class VirtualDevice:
+    """Everything between the firmware's pins and the joints.
+
+    Parameters
+    ----------
+    profile
+        The device profile.
+    dt
+        Step (s), the rig's tick.
+    seed
+        Seeds every noise source (one independent stream per sensor).
+    """
+
+    def __init__(self, profile: Profile, dt: float, seed: int) -> None:
+        self.profile = profile
+        self.dt = dt
+        adc = AdcParams.from_profile(profile)
+        self.adc = adc
+        self.motor_params = MotorParams.from_profile(profile)
+        bridge_params = HBridgeParams.from_profile(profile)
+        pot_params = PotParams.from_profile(profile)
+        cur_params = CurrentSensorParams.from_profile(profile)
+        n = len(profile.joints)
+        streams = np.random.SeedSequence(seed).spawn(2 * n)
+        self.joints = [
+            JointHardware(
+                bridge=HBridge(bridge_params),
+                motor=GearMotor(self.motor_params, dt),
+                pot=Potentiometer(pot_params, adc, NoiseSource(streams[2 * j], pot_params.noise)),
+                current_sensor=CurrentSensor(
+                    cur_params, adc, NoiseSource(streams[2 * j + 1], cur_params.noise)
+                ),
+            )
+            for j in range(n)
+        ]
+
+    def actuate(self, duty: tuple[float, float], enable: tuple[bool, bool],
+                omega: tuple[float, float]) -> tuple[float, float]:
+        """Bridge and motor over one step: joint torques (N.m), Coulomb friction excluded."""
+        j1, j2 = self.joints
+        v1, c1 = j1.bridge.output(duty[0], enable[0])
+        v2, c2 = j2.bridge.output(duty[1], enable[1])
+        return j1.motor.step(v1, c1, omega[0]), j2.motor.step(v2, c2, omega[1])
+
+    def sample(self, q: tuple[float, float]) -> tuple[int, int, int, int]:
+        """The four ADC channels at this instant: pot1, pot2, cur1, cur2."""
+        j1, j2 = self.joints
+        return (
+            j1.pot.counts(q[0]),
+            j2.pot.counts(q[1]),
+            j1.current_sensor.counts(j1.motor.current),
+            j2.current_sensor.counts(j2.motor.current),
+        )
+
+    def status_bits(self) -> int:
+        """SENSOR.status: bit j set while bridge j's DIAG pin is asserted."""
+        return int(self.joints[0].bridge.diag) | (int(self.joints[1].bridge.diag) << 1)
+
+    def firmware_calibration(self) -> dict[str, float]:
+        """PARAM values the firmware gets at the handshake: its calibration of
+        the sensors and its model of the actuators (nominal, as a bench
+        calibration and the datasheets would give them)."""
+        out: dict[str, float] = {}
+        for j, hw in enumerate(self.joints, start=1):
+            zero, per = hw.pot.calibration()
+            out[f"POT{j}_ZERO_COUNTS"] = zero
+            out[f"POT{j}_DEG_PER_COUNT"] = per
+            zero, per = hw.current_sensor.calibration()
+            out[f"CUR{j}_ZERO_COUNTS"] = zero
+            out[f"CUR{j}_AMPS_PER_COUNT"] = per
+        m = self.motor_params
+        out["MOTOR_R_OHM"] = m.resistance
+        out["MOTOR_KT_OUT"] = m.kt_out
+        out["MOTOR_KE_OUT"] = m.ke_out
+        out["SUPPLY_V"] = self.joints[0].bridge.supply
+        p = self.profile
+        out["TAU_MAX"] = p.number("firmware.tau_max", positive=True)
+        out["CURRENT_MAX_A"] = p.number("firmware.current_max", positive=True)
+        out["POT_RAIL_MARGIN"] = p.number("firmware.pot_rail_margin", min_value=0.0)
+        lo1, hi1 = p.vector("geometry.q1_limits", 2)
+        lo2, hi2 = p.vector("geometry.q2_limits", 2)
+        out.update(Q1_MIN_DEG=lo1, Q1_MAX_DEG=hi1, Q2_MIN_DEG=lo2, Q2_MAX_DEG=hi2)
+        return out

@@ -1,0 +1,103 @@
+"""Pololu 250:1 micro metal gearmotor: RL armature, back-EMF, gearbox, friction.
+
+Electrical (motor side, omega_m = N * omega constant over the step):
+
+    L di/dt = V - R i - ke omega_m
+
+discretised exactly (the 0.03 ms time constant is far below the 1 ms step):
+
+    i_ss  = (V - ke omega_m) / R
+    i(dt) = i_ss + (i0 - i_ss) exp(-dt R / L)
+    i_avg = i_ss + (i0 - i_ss) (L / (R dt)) (1 - exp(-dt R / L))
+
+Output torque (joint side), efficiency applied to the motor-side torque in
+both directions (a simplification: a real gearbox is less efficient
+back-driven):
+
+    tau = eta N (kt i_avg - b omega_m)
+
+Coulomb friction ``eta N tau_f`` is returned separately: the plant applies
+it as a stiction-capable joint friction (sim/plant.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from virtual_device.profile import Profile
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    ratio: float
+    resistance: float  # ohm
+    inductance: float  # H
+    ke: float  # V.s/rad, motor side
+    kt: float  # N.m/A, motor side
+    efficiency: float
+    friction: float  # N.m Coulomb, motor side
+    viscous: float  # N.m.s/rad, motor side
+    rotor_inertia: float  # kg.m^2
+
+    @classmethod
+    def from_profile(cls, p: Profile) -> MotorParams:
+        return cls(
+            ratio=p.number("motor.ratio", positive=True),
+            resistance=p.number("motor.resistance", positive=True),
+            inductance=p.number("motor.inductance", positive=True),
+            ke=p.number("motor.ke", positive=True),
+            kt=p.number("motor.kt", positive=True),
+            efficiency=p.number("motor.efficiency", positive=True),
+            friction=p.number("motor.friction", min_value=0.0),
+            viscous=p.number("motor.viscous", min_value=0.0),
+            rotor_inertia=p.number("motor.rotor_inertia", min_value=0.0),
+        )
+
+    @property
+    def kt_out(self) -> float:
+        """N.m per A at the output shaft, ratio and efficiency included."""
+        return self.efficiency * self.ratio * self.kt
+
+    @property
+    def ke_out(self) -> float:
+        """V per rad/s of the output shaft."""
+        return self.ke * self.ratio
+
+    @property
+    def coulomb_out(self) -> float:
+        """Coulomb friction seen at the output shaft (N.m)."""
+        return self.efficiency * self.ratio * self.friction
+
+    @property
+    def reflected_inertia(self) -> float:
+        return self.rotor_inertia * self.ratio**2
+
+
+class GearMotor:
+    """One gearmotor with its armature current as state."""
+
+    __slots__ = ("_a", "_dt", "_frac", "current", "current_avg", "params")
+
+    def __init__(self, params: MotorParams, dt: float) -> None:
+        self.params = params
+        self._dt = dt
+        tau_e = params.inductance / params.resistance
+        self._a = math.exp(-dt / tau_e)
+        self._frac = tau_e / dt * (1.0 - self._a)
+        self.current = 0.0
+        self.current_avg = 0.0
+
+    def step(self, voltage: float, connected: bool, omega_out: float) -> float:
+        """Advance one step; return the output torque (N.m), Coulomb friction excluded."""
+        p = self.params
+        omega_m = p.ratio * omega_out
+        if not connected:
+            self.current = 0.0
+            self.current_avg = 0.0
+            return -p.efficiency * p.ratio * p.viscous * omega_m
+        i_ss = (voltage - p.ke * omega_m) / p.resistance
+        d0 = self.current - i_ss
+        self.current = i_ss + d0 * self._a
+        self.current_avg = i_ss + d0 * self._frac
+        return p.efficiency * p.ratio * (p.kt * self.current_avg - p.viscous * omega_m)
