@@ -19,7 +19,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +57,7 @@ class RunResult:
     error: str | None = None
     interrupted: bool = False
     passed: bool | None = None
-    stage_us: dict[str, float] = field(default_factory=dict)
+    loop_seconds: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -119,13 +119,19 @@ class Run:
         Intervals (s) during which SENSOR frames are withheld (CLOCK instead).
     on_progress
         Called with (tick, total) about every simulated second.
+    kill_firmware_at
+        Simulated time (s) at which to SIGKILL the firmware (tests of the teardown).
+    frame_filter
+        ``(tick, frame) -> bytes`` applied to every outgoing SENSOR/CLOCK
+        frame: the hook through which wire corruption is injected.
     """
 
     def __init__(self, scenario: Scenario, out_dir: Path, *, firmware: str | Path | None = None,
                  link: str = "pty", gui: bool = False,
                  sensor_gaps: Sequence[tuple[float, float]] = (),
                  on_progress: Callable[[int, int], None] | None = None,
-                 kill_firmware_at: float | None = None) -> None:
+                 kill_firmware_at: float | None = None,
+                 frame_filter: Callable[[int, bytes], bytes] | None = None) -> None:
         self.sc = scenario
         self.out_dir = Path(out_dir)
         self.firmware_spec = firmware
@@ -136,7 +142,9 @@ class Run:
         self.on_progress = on_progress
         self.kill_firmware_at = (None if kill_firmware_at is None
                                  else int(round(kill_firmware_at * scenario.tick_rate_hz)))
+        self.frame_filter = frame_filter
         self.proc: FirmwareProcess | None = None
+        self.loop_seconds = 0.0
 
     # -- set-up ------------------------------------------------------------
     def _start_firmware(self, link: StreamLink) -> FirmwareProcess | None:
@@ -187,7 +195,11 @@ class Run:
                     "format": "orthosis-hil log 1"}
             rec = Recorder(log_path, meta)
             rec.event(0, "start")
-            ticks_done = self._loop(link, plant, device, traj, rec, period, dt)
+            t_loop = time.perf_counter()
+            try:
+                ticks_done = self._loop(link, plant, device, traj, rec, period, dt)
+            finally:
+                self.loop_seconds = time.perf_counter() - t_loop
             rec.event(int(round(ticks_done * dt * 1e9)), "end", reason="completed", tick=ticks_done)
         except FirmwareExited as err:
             error = str(err)
@@ -216,11 +228,6 @@ class Run:
                 plant.close()
         wall = time.perf_counter() - wall0
         stderr = self.proc.last_lines() if self.proc else []
-        if rec is None:
-            # failed before the loop started: nothing was recorded; say why
-            raise_from = error
-            if raise_from:
-                raise FirmwareExited(raise_from, code, 0)
         metrics: dict[str, Any] = {}
         if log_path.exists():
             lg = read_log(log_path)
@@ -233,7 +240,7 @@ class Run:
             log=log_path, out_dir=self.out_dir, metrics=metrics,
             link=link.stats.as_dict() if link else {}, firmware_exit=code,
             firmware_exit_text=describe_exit(code), firmware_stderr=stderr, firmware=fid,
-            error=error, interrupted=interrupted, passed=passed,
+            error=error, interrupted=interrupted, passed=passed, loop_seconds=self.loop_seconds,
         )
 
     # -- the hot loop --------------------------------------------------------
@@ -267,6 +274,7 @@ class Run:
         timeout = sc.firmware.command_timeout_s
         gaps = self.sensor_gaps
         kill_at = self.kill_firmware_at
+        frame_filter = self.frame_filter
         progress = self.on_progress
         rec_tick = rec.tick
         j1, j2 = device.joints
@@ -351,6 +359,8 @@ class Run:
                 frame = encode_frame(clock.frame_id, clock.encode(k & 0xFFF, 1))
             else:
                 frame = encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
+            if frame_filter is not None:
+                frame = frame_filter(k, frame)
             t_sent = perf()
             try:
                 send_framed(frame)

@@ -141,7 +141,7 @@ _REQUIRED = object()
 
 def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
     if lo is not None and hi is not None:
-        return f" from {lo} to {hi}"
+        return f" > {lo} and <= {hi}" if lo_open else f" from {lo} to {hi}"
     if lo is not None:
         return f" {'>' if lo_open else '>='} {lo}"
     if hi is not None:

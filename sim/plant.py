@@ -110,10 +110,9 @@ class Plant:
             if f == (0.0, 0.0, 0.0):
                 continue
             pb.applyExternalForce(self.body, link, f, p, pb.WORLD_FRAME, physicsClientId=cid)
-            # local position for the Jacobian is relative to the link's centre of mass
-            local, _ = pb.multiplyTransforms(
-                *pb.invertTransform(ls[0], ls[1]), p, (0, 0, 0, 1))
-            jl, _ = pb.calculateJacobian(self.body, link, local, qs, zeros, zeros,
+            # calculateJacobian takes the point in the link (URDF) frame, as measured
+            # against the analytic x-axis cross product in tests/test_plant.py
+            jl, _ = pb.calculateJacobian(self.body, link, fx.local_point, qs, zeros, zeros,
                                          physicsClientId=cid)
             t1 += jl[0][0] * f[0] + jl[1][0] * f[1] + jl[2][0] * f[2]
             t2 += jl[0][1] * f[0] + jl[1][1] * f[1] + jl[2][1] * f[2]

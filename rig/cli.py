@@ -1,0 +1,188 @@
+"""Command line: ``rig run | check | list | bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from firmware_link import LinkError
+from rig.errors import RigError
+from rig.scenario import DEFAULT_SCENARIO, list_scenarios, load_scenario
+from virtual_device import ProfileError
+
+log = logging.getLogger("rig")
+
+
+def _progress_printer(stream: Any) -> Any:
+    tty = stream.isatty()
+    state = {"last": -1}
+
+    def show(k: int, n: int) -> None:
+        pct = 100 * k // max(n, 1)
+        if tty:
+            stream.write(f"\r  running: {k / 1000:7.1f} s of {n / 1000:.1f} s simulated ({pct:3d} %)")
+            if k >= n:
+                stream.write("\n")
+            stream.flush()
+        elif pct // 25 != state["last"]:
+            state["last"] = pct // 25
+            stream.write(f"  running: {pct} %\n")
+            stream.flush()
+
+    return show
+
+
+def _fmt_pair(v: list[float] | None, fmt: str = "{:.3f}") -> str:
+    return " / ".join(fmt.format(x) for x in v) if v else "-"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from rig.figures import write_figures
+    from rig.loop import Run
+    from rig.recorder import read_log
+
+    sc = load_scenario(args.scenario)
+    if args.seed is not None:
+        sc.seed = args.seed
+    if args.duration is not None:
+        if args.duration <= 0:
+            raise RigError(f"--duration must be > 0 s, got {args.duration}")
+        sc.duration = args.duration
+    out = Path(args.out) if args.out else Path("runs") / sc.name
+    err = sys.stderr
+    if not args.json:
+        err.write(f"rig: {sc.name} — {sc.description}\n  {sc.duration:g} s, seed {sc.seed}, "
+                  f"link {args.link}, firmware {args.firmware or 'native'}\n")
+    run = Run(sc, out, firmware=args.firmware, link=args.link, gui=args.gui,
+              on_progress=None if args.json else _progress_printer(err))
+    res = run.execute()
+    figures: list[str] = []
+    if res.log.exists() and not args.no_figures:
+        lg = read_log(res.log)
+        if len(lg):
+            figures = [str(p) for p in write_figures(lg, out, sc.name)]
+    d = res.as_dict()
+    d["figures"] = figures
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        _summary(d)
+    if res.error:
+        err.write(f"rig: error: {res.error}\n")
+        return 130 if res.interrupted else 1
+    if res.passed is False:
+        err.write(f"rig: FAIL: RMSE {_fmt_pair(d['rmse_deg'])} deg exceeds the scenario's "
+                  f"max_rmse_deg = {sc.max_rmse_deg}\n")
+        return 1
+    return 0
+
+
+def _summary(d: dict[str, Any]) -> None:
+    link = d["link"]
+    rtt = link.get("rtt_us") or {}
+    rows = [
+        ("scenario", d["scenario"]),
+        ("ticks", f"{d['ticks']} ({d['sim_seconds']:.1f} s simulated)"),
+        ("wall time", f"{d['wall_seconds']:.2f} s ({d['real_time_factor'] or 0:.1f}x real time)"),
+        ("RMSE q1 / q2", f"{_fmt_pair(d.get('rmse_deg'))} deg"),
+        ("max |e| q1 / q2", f"{_fmt_pair(d.get('max_err_deg'))} deg"),
+        ("energy q1 / q2", f"{_fmt_pair(d.get('energy_j'))} J"),
+        ("chattering TV", f"{_fmt_pair(d.get('chattering_tv_per_s'), '{:.2f}')} /s"),
+        ("safe-state ticks", str(d.get("safe_ticks", "-"))),
+        ("link frames tx/rx", f"{link.get('tx_frames', 0)} / {link.get('rx_frames', 0)}"),
+        ("link bad frames", f"{link.get('bad_frames', 0)} (CRC {link.get('crc_errors', 0)}), "
+                            f"drops {link.get('drops', 0)}"),
+        ("round trip", f"p50 {rtt.get('p50', 0):.0f} us, p99 {rtt.get('p99', 0):.0f} us" if rtt else "-"),
+        ("firmware", f"{d['firmware_version'] or '?'}, {d['firmware_exit_text']}"),
+        ("pass", {True: "yes", False: "NO", None: "(no criteria)"}[d["passed"]]),
+        ("log", d["log"]),
+    ]
+    if d.get("figures"):
+        rows.append(("figures", ", ".join(Path(f).name for f in d["figures"])))
+    w = max(len(k) for k, _ in rows)
+    print("\n".join(f"  {k:<{w}}  {v}" for k, v in rows))
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    for path in args.scenarios:
+        sc = load_scenario(path)
+        print(f"{sc.path}: ok ({sc.name}: {sc.duration:g} s, {len(sc.waypoints)} waypoints, "
+              f"{len(sc.fixtures)} fixtures)")
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    rows = list_scenarios(Path(args.dir)) if args.dir else list_scenarios()
+    w = max((len(n) for n, _ in rows), default=0)
+    for name, desc in rows:
+        print(f"{name:<{w}}  {desc}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from rig.bench import run_bench
+
+    res = run_bench(seconds=args.seconds, firmware=args.firmware)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        from rig.bench import format_bench
+        print(format_bench(res))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rig", description="Hardware-in-the-loop rig for the orthosis firmware.")
+    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a scenario closed-loop against the firmware")
+    r.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
+                   help="scenario file or name (default: lateral_bending)")
+    r.add_argument("--firmware", default=None,
+                   help="'native' (default; built if missing or stale), 'native-asan', or a binary path")
+    r.add_argument("--link", default="pty", help="link URL: pty (default), serial:///dev/ttyACM0?baud=921600, …")
+    r.add_argument("--out", default=None, help="output directory (default runs/<scenario>)")
+    r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    r.add_argument("--duration", type=float, default=None, help="override the duration (s)")
+    r.add_argument("--gui", action="store_true", help="show PyBullet's GUI")
+    r.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("check", help="validate scenario files without running them")
+    c.add_argument("scenarios", nargs="+")
+    c.set_defaults(func=cmd_check)
+
+    ls = sub.add_parser("list", help="list the scenarios with their descriptions")
+    ls.add_argument("--dir", default=None)
+    ls.set_defaults(func=cmd_list)
+
+    b = sub.add_parser("bench", help="real-time factor, per-stage cost and the floor")
+    b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
+    b.add_argument("--firmware", default=None)
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(name)s: %(message)s")
+    try:
+        return int(args.func(args))
+    except (RigError, LinkError, ProfileError) as err:
+        print(f"rig: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rig: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

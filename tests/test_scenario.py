@@ -1,0 +1,81 @@
+"""Scenario validation: every malformed file gets an error naming file, field and form."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rig.cli import main
+from rig.errors import ScenarioError
+from rig.scenario import DEFAULT_SCENARIO, load_scenario
+
+GOOD = DEFAULT_SCENARIO.read_text()
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+def test_default_scenario_is_valid() -> None:
+    sc = load_scenario(DEFAULT_SCENARIO)
+    assert sc.name == "lateral_bending"
+    assert sc.ticks == 20_000
+    assert sc.fixtures[0].type == "spring_phantom"
+    assert sc.max_rmse_deg == 1.0
+
+
+def test_scenario_by_name() -> None:
+    assert load_scenario("lateral_bending").path == DEFAULT_SCENARIO
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda t: t.replace("duration = 20.0", "duration = = 20"), "TOML syntax"),
+        (lambda t: t + "\n[bogus]\nx = 1\n", r"bogus: unknown section"),
+        (lambda t: t.replace("seed = 1", "seed = 1\nsede = 2"), r"scenario\.sede: unknown key"),
+        (lambda t: t.replace("duration = 20.0", 'duration = "long"'), r"scenario\.duration: expected a number"),
+        (lambda t: t.replace("duration = 20.0", "duration = -1.0"), r"scenario\.duration: expected a number > 0\.0"),
+        (lambda t: t.replace("duration = 20.0\n", ""), r"scenario\.duration: missing"),
+        (lambda t: t.replace("control_period_ms = 1", "control_period_ms = 0"),
+         r"firmware\.control_period_ms: expected an integer from 1 to 255, got 0"),
+        (lambda t: t.replace("kp = [4.0, 4.0]", "kp = [4.0]"), r"controller\.kp: expected a list of 2 numbers"),
+        (lambda t: t.replace('name = "PID"', 'name = "LQR"'), r"controller\.name: expected one of 'PID'"),
+        (lambda t: t.replace("[7.0, -20.0, 0.0]", "[2.0, -20.0, 0.0]"),
+         r"therapy\.waypoints\[4\]: time 2\.0 s is not after"),
+        (lambda t: t.replace("[7.0, -20.0, 0.0]", "[7.0, -200.0, 0.0]"), r"therapy\.waypoints\[4\]: angles"),
+        (lambda t: t.replace('type = "spring_phantom"', 'type = "trampoline"'),
+         r"fixtures\[0\]\.type: expected one of 'spring_phantom'"),
+        (lambda t: t.replace("max_rmse_deg = 1.0", "max_rmse_deg = true"), r"pass\.max_rmse_deg"),
+        (lambda t: t.replace("link_timeout_ms = 50", "link_timeout_ms = 5.5"),
+         r"firmware\.link_timeout_ms: expected an integer"),
+    ],
+)
+def test_malformed_scenarios(tmp_path: Path, edit, match: str) -> None:  # type: ignore[no-untyped-def]
+    p = write(tmp_path, edit(GOOD))
+    with pytest.raises(ScenarioError, match=match) as exc:
+        load_scenario(p)
+    assert str(p) in str(exc.value)
+
+
+def test_rig_check_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", str(DEFAULT_SCENARIO)]) == 0
+    assert "ok" in capsys.readouterr().out
+    bad = write(tmp_path, GOOD.replace("seed = 1", "seed = -3"))
+    assert main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "scenario.seed: expected an integer from 0 to" in err
+
+
+def test_rig_check_missing_file(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "no/such/file.toml"]) == 2
+    assert "no such scenario file" in capsys.readouterr().err
+
+
+def test_rig_list(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "lateral_bending" in out and "spring phantom" in out
