@@ -46,7 +46,7 @@ class MessageCodec:
     (IEEE-754 single) are passed as Python floats.
     """
 
-    __slots__ = ("frame_id", "index", "length", "name", "signals", "_layout")
+    __slots__ = ("_layout", "frame_id", "index", "length", "name", "signals")
 
     def __init__(self, name: str, frame_id: int, length: int, signals: list[SignalLayout]) -> None:
         self.name = name
@@ -64,10 +64,7 @@ class MessageCodec:
             )
         acc = 0
         for (start, mask, _signed, is_float, _n), v in zip(self._layout, raw, strict=True):
-            if is_float:
-                iv = struct.unpack("<I", struct.pack("<f", v))[0]
-            else:
-                iv = int(v)
+            iv = struct.unpack("<I", struct.pack("<f", v))[0] if is_float else int(v)
             acc |= (iv & mask) << start
         return acc.to_bytes(self.length, "little")
 
@@ -138,7 +135,9 @@ class Catalogue:
         return bytes(self.db.get_message_by_name(message).encode(values))
 
     def decode_physical(self, message_id: int, payload: bytes) -> dict[str, Any]:
-        return dict(self.db.decode_message(message_id, payload, decode_choices=False))
+        decoded = self.db.decode_message(message_id, payload, decode_choices=False)
+        assert isinstance(decoded, dict)
+        return dict(decoded)
 
 
 @cache

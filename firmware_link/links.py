@@ -289,11 +289,11 @@ class PySerialLink(StreamLink):
 
     def _read(self, timeout: float | None) -> bytes:
         self._ser.timeout = timeout
-        first = self._ser.read(1)
+        first: bytes = self._ser.read(1)
         if not first:
             return b""
         waiting = self._ser.in_waiting
-        return first + (self._ser.read(waiting) if waiting else b"")
+        return first + (bytes(self._ser.read(waiting)) if waiting else b"")
 
     def close(self) -> None:
         if not self.closed:

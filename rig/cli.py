@@ -136,7 +136,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="rig", description="Hardware-in-the-loop rig for the orthosis firmware.")
+    ap = argparse.ArgumentParser(prog="rig",
+                                 description="Hardware-in-the-loop rig for the orthosis firmware.")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -145,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file or name (default: lateral_bending)")
     r.add_argument("--firmware", default=None,
                    help="'native' (default; built if missing or stale), 'native-asan', or a binary path")
-    r.add_argument("--link", default="pty", help="link URL: pty (default), serial:///dev/ttyACM0?baud=921600, …")
+    r.add_argument("--link", default="pty",
+                   help="link URL: pty (default), serial:///dev/ttyACM0?baud=921600, …")
     r.add_argument("--out", default=None, help="output directory (default runs/<scenario>)")
     r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     r.add_argument("--duration", type=float, default=None, help="override the duration (s)")

@@ -7,15 +7,17 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-from rig.recorder import Log  # noqa: E402
+from rig.recorder import Log
 
 JOINTS = ("q1 frontal", "q2 sagittal")
 
 
-def _safe_spans(ax: plt.Axes, t: np.ndarray, state: np.ndarray) -> None:
+def _safe_spans(ax: Axes, t: np.ndarray, state: np.ndarray) -> None:
     safe = state == 2
     if not safe.any():
         return
@@ -88,7 +90,7 @@ def write_figures(log: Log, out_dir: Path, title: str = "") -> list[Path]:
     return paths
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -119,29 +119,33 @@ class Run:
         Intervals (s) during which SENSOR frames are withheld (CLOCK instead).
     on_progress
         Called with (tick, total) about every simulated second.
-    kill_firmware_at
-        Simulated time (s) at which to SIGKILL the firmware (tests of the teardown).
+    firmware_actions
+        (simulated time in s, action) pairs applied to the firmware process
+        at the start of that tick, e.g. ``FirmwareProcess.suspend`` for a stall.
     frame_filter
-        ``(tick, frame) -> bytes`` applied to every outgoing SENSOR/CLOCK
-        frame: the hook through which wire corruption is injected.
+        ``(tick, frame) -> (bytes, answer_expected)`` applied to every
+        outgoing SENSOR/CLOCK frame: the hook through which wire corruption
+        is injected. When the filter has made the frame undecodable it says
+        so, and the rig does not wait for an answer (it holds the last
+        command, as a board's PWM would).
     """
 
     def __init__(self, scenario: Scenario, out_dir: Path, *, firmware: str | Path | None = None,
                  link: str = "pty", gui: bool = False,
                  sensor_gaps: Sequence[tuple[float, float]] = (),
                  on_progress: Callable[[int, int], None] | None = None,
-                 kill_firmware_at: float | None = None,
-                 frame_filter: Callable[[int, bytes], bytes] | None = None) -> None:
+                 firmware_actions: Sequence[tuple[float, Callable[[FirmwareProcess], None]]] = (),
+                 frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None) -> None:
         self.sc = scenario
         self.out_dir = Path(out_dir)
         self.firmware_spec = firmware
         self.link_url = link
         self.gui = gui
-        self.sensor_gaps = [(int(round(a * scenario.tick_rate_hz)), int(round(b * scenario.tick_rate_hz)))
+        self.sensor_gaps = [(round(a * scenario.tick_rate_hz), round(b * scenario.tick_rate_hz))
                             for a, b in sensor_gaps]
         self.on_progress = on_progress
-        self.kill_firmware_at = (None if kill_firmware_at is None
-                                 else int(round(kill_firmware_at * scenario.tick_rate_hz)))
+        self.firmware_actions = sorted(
+            (round(t * scenario.tick_rate_hz), i, a) for i, (t, a) in enumerate(firmware_actions))
         self.frame_filter = frame_filter
         self.proc: FirmwareProcess | None = None
         self.loop_seconds = 0.0
@@ -200,24 +204,24 @@ class Run:
                 ticks_done = self._loop(link, plant, device, traj, rec, period, dt)
             finally:
                 self.loop_seconds = time.perf_counter() - t_loop
-            rec.event(int(round(ticks_done * dt * 1e9)), "end", reason="completed", tick=ticks_done)
+            rec.event(round(ticks_done * dt * 1e9), "end", reason="completed", tick=ticks_done)
         except FirmwareExited as err:
             error = str(err)
             ticks_done = err.tick
             if rec:
-                rec.event(int(round(err.tick * dt * 1e9)), "end", reason="firmware_exited",
+                rec.event(round(err.tick * dt * 1e9), "end", reason="firmware_exited",
                           tick=err.tick, exit_code=err.exit_code)
         except FirmwareStalled as err:
             error = str(err)
-            ticks_done = err.tick
+            ticks_done = rec.ticks if rec else 0
             if rec:
-                rec.event(int(round(err.tick * dt * 1e9)), "end", reason="firmware_stalled", tick=err.tick)
+                rec.event(round(err.tick * dt * 1e9), "end", reason="firmware_stalled", tick=err.tick)
         except KeyboardInterrupt:
             interrupted = True
             error = "interrupted (Ctrl-C)"
             ticks_done = rec.ticks if rec else 0
             if rec:
-                rec.event(int(round(ticks_done * dt * 1e9)), "end", reason="interrupted", tick=ticks_done)
+                rec.event(round(ticks_done * dt * 1e9), "end", reason="interrupted", tick=ticks_done)
         finally:
             if rec:
                 rec.close()
@@ -273,7 +277,7 @@ class Run:
         proc = self.proc
         timeout = sc.firmware.command_timeout_s
         gaps = self.sensor_gaps
-        kill_at = self.kill_firmware_at
+        actions = deque(self.firmware_actions)
         frame_filter = self.frame_filter
         progress = self.on_progress
         rec_tick = rec.tick
@@ -285,15 +289,17 @@ class Run:
         step = plant.step
 
         # the command in force and the latest telemetry
+        # (decoded signals are typed float; the integer ones hold ints)
         duty1 = duty2 = 0.0
-        en1 = en2 = 0
+        en1: float = 0
+        en2: float = 0
         cmd_tick = -1
-        fw_state = 0
-        fw_faults = 0
+        fw_state: float = 0
+        fw_faults: float = 0
         qd1 = qd2 = 0.0
         tau1 = tau2 = 0.0
         s1 = s2 = 0.0
-        fw_bad = 0
+        fw_bad: float = 0
         pending: deque[tuple[int, int, tuple[float, ...]]] = deque()
         consecutive_drops = 0
 
@@ -345,8 +351,10 @@ class Run:
         gap_i = 0
         k = 0
         for k in range(n_ticks):
-            if kill_at is not None and k == kill_at and proc is not None:
-                proc.proc.kill()
+            while actions and actions[0][0] <= k:
+                action = actions.popleft()[2]
+                if proc is not None:
+                    action(proc)
             q = plant.q
             dq = plant.dq
             i1, i2 = m1.current, m2.current
@@ -359,8 +367,9 @@ class Run:
                 frame = encode_frame(clock.frame_id, clock.encode(k & 0xFFF, 1))
             else:
                 frame = encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
+            answer = True
             if frame_filter is not None:
-                frame = frame_filter(k, frame)
+                frame, answer = frame_filter(k, frame)
             t_sent = perf()
             try:
                 send_framed(frame)
@@ -368,7 +377,7 @@ class Run:
                 code = proc.wait(1.0) if proc else None
                 raise FirmwareExited(f"the firmware exited at tick {k} ({describe_exit(code)})"
                                      + _stderr_tail(proc), code, k) from None
-            owed = k % period == 0
+            owed = answer and k % period == 0
             if owed and latency == 0:
                 c = wait_command(k, t_sent)
                 if c is not None:

@@ -47,7 +47,7 @@ def resolve_firmware(spec: str | Path | None) -> Path:
         return build_firmware("host")
     if spec == "native-asan":
         return build_firmware("host-asan")
-    p = Path(spec)  # type: ignore[arg-type]
+    p = Path(spec)
     if not p.is_file() or not os.access(p, os.X_OK):
         raise FirmwareError(f"firmware {spec}: not an executable file (or use 'native', 'native-asan')")
     return p

@@ -109,7 +109,7 @@ class Recorder:
         if self._f.closed:
             return
         try:
-            self._w.finish()
+            self._w.finish()  # type: ignore[no-untyped-call]
         finally:
             self._f.close()
 

@@ -66,7 +66,7 @@ class Scenario:
 
     @property
     def ticks(self) -> int:
-        return int(round(self.duration * self.tick_rate_hz))
+        return round(self.duration * self.tick_rate_hz)
 
 
 class _Reader:

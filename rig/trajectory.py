@@ -12,6 +12,7 @@ firmware/core/traj.c (tested back to back).
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -27,7 +28,7 @@ class SigmoidTrajectory:
         if not waypoints:
             raise ValueError("a trajectory needs at least one waypoint")
         ts = [w[0] for w in waypoints]
-        if any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError("waypoint times must be strictly increasing")
         if steepness <= 0:
             raise ValueError(f"steepness must be > 0, got {steepness}")

@@ -8,7 +8,6 @@ the gearbox's Coulomb friction: PyBullet's standard way to get stiction
 
 from __future__ import annotations
 
-import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,13 +145,3 @@ class Plant:
         if self._cid >= 0:
             pb.disconnect(physicsClientId=self._cid)
             self._cid = -1
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:  # interpreter shutdown
-            pass
-
-
-def deg(x: float) -> float:
-    return math.degrees(x)

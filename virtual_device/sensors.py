@@ -24,7 +24,7 @@ class AdcParams:
 
     def counts(self, volts: float) -> int:
         """Ideal SAR conversion: floor(V / LSB), clamped to the code range."""
-        c = int(math.floor(volts * (1 << self.bits) / self.vref))
+        c = math.floor(volts * (1 << self.bits) / self.vref)
         return 0 if c < 0 else (self.full_scale if c > self.full_scale else c)
 
 
