@@ -9,6 +9,7 @@ tested against cantools (tests/test_catalogue.py); it works on raw
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -43,10 +44,13 @@ class MessageCodec:
 
     ``encode(*raw)`` takes the raw signal values in DBC order and returns the
     payload; ``decode(payload)`` returns them as a tuple. Float signals
-    (IEEE-754 single) are passed as Python floats.
+    (IEEE-754 single) are passed as Python floats. Both functions are
+    compiled from the signal layout when the catalogue loads (straight-line
+    shifts and masks, the technique of ``collections.namedtuple``): the
+    1 kHz path pays no per-signal loop.
     """
 
-    __slots__ = ("_layout", "frame_id", "index", "length", "name", "signals")
+    __slots__ = ("decode", "encode", "frame_id", "index", "length", "name", "signals")
 
     def __init__(self, name: str, frame_id: int, length: int, signals: list[SignalLayout]) -> None:
         self.name = name
@@ -54,32 +58,8 @@ class MessageCodec:
         self.length = length
         self.signals = tuple(signals)
         self.index = {s.name: i for i, s in enumerate(signals)}
-        self._layout = tuple((s.start, s.mask, s.signed, s.is_float, s.length) for s in signals)
-
-    def encode(self, *raw: float) -> bytes:
-        if len(raw) != len(self._layout):
-            raise ValueError(
-                f"{self.name} takes {len(self._layout)} signals "
-                f"({', '.join(s.name for s in self.signals)}), got {len(raw)}"
-            )
-        acc = 0
-        for (start, mask, _signed, is_float, _n), v in zip(self._layout, raw, strict=True):
-            iv = struct.unpack("<I", struct.pack("<f", v))[0] if is_float else int(v)
-            acc |= (iv & mask) << start
-        return acc.to_bytes(self.length, "little")
-
-    def decode(self, payload: bytes) -> tuple[float, ...]:
-        acc = int.from_bytes(payload, "little")
-        out: list[float] = []
-        for start, mask, signed, is_float, n in self._layout:
-            v = (acc >> start) & mask
-            if is_float:
-                out.append(struct.unpack("<f", struct.pack("<I", v))[0])
-            elif signed and v >> (n - 1):
-                out.append(v - (1 << n))
-            else:
-                out.append(v)
-        return tuple(out)
+        self.encode: Callable[..., bytes] = _compile_encoder(name, length, self.signals)
+        self.decode: Callable[[bytes], tuple[float, ...]] = _compile_decoder(self.signals)
 
     def scale(self, name: str, raw: float) -> float:
         """Physical value of signal ``name`` from its raw value."""
@@ -95,6 +75,49 @@ class MessageCodec:
         else:
             lo, hi = 0, s.mask
         return max(lo, min(hi, r))
+
+
+def _f32_bits(v: float) -> int:
+    return int(struct.unpack("<I", struct.pack("<f", v))[0])
+
+
+def _bits_f32(v: int) -> float:
+    return float(struct.unpack("<f", struct.pack("<I", v))[0])
+
+
+def _compile_encoder(name: str, length: int, signals: tuple[SignalLayout, ...]) -> Callable[..., bytes]:
+    args = [f"v{i}" for i in range(len(signals))]
+    terms = []
+    for i, s in enumerate(signals):
+        value = f"_f32_bits(v{i})" if s.is_float else f"int(v{i})"
+        terms.append(f"(({value} & {s.mask}) << {s.start})")
+    src = (f"def encode({', '.join(args)}):\n"
+           f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little')\n")
+    ns: dict[str, Any] = {"_f32_bits": _f32_bits}
+    exec(src, ns)
+    fn: Callable[..., bytes] = ns["encode"]
+    fn.__qualname__ = f"{name}.encode"  # a wrong arity says which message
+    return fn
+
+
+def _compile_decoder(signals: tuple[SignalLayout, ...]) -> Callable[[bytes], tuple[float, ...]]:
+    items = []
+    for s in signals:
+        field = f"((a >> {s.start}) & {s.mask})"
+        if s.is_float:
+            items.append(f"_bits_f32({field})")
+        elif s.signed:
+            half = 1 << (s.length - 1)
+            items.append(f"(({field} ^ {half}) - {half})")  # sign extension
+        else:
+            items.append(field)
+    src = ("def decode(payload):\n"
+           "    a = _from_bytes(payload, 'little')\n"
+           f"    return ({', '.join(items)}{',' if len(items) == 1 else ''})\n")
+    ns: dict[str, Any] = {"_bits_f32": _bits_f32, "_from_bytes": int.from_bytes}
+    exec(src, ns)
+    fn: Callable[[bytes], tuple[float, ...]] = ns["decode"]
+    return fn
 
 
 class Catalogue:

@@ -13,6 +13,8 @@ from firmware_link.cobs import cobs_decode, cobs_encode
 from firmware_link.errors import FramingError
 
 MAX_PAYLOAD = 16
+#: id of the marker that ``FrameDecoder.feed`` puts where it dropped a bad frame
+BAD_FRAME = -1
 #: id + payload + CRC + COBS code bytes + delimiter, for MAX_PAYLOAD
 MAX_ENCODED = 1 + MAX_PAYLOAD + 2 + 2 + 1
 
@@ -81,37 +83,55 @@ class FrameDecoder:
         )
 
     def feed(self, data: bytes) -> list[tuple[int, bytes]]:
-        """Consume ``data``; return the complete, valid messages in order."""
+        """Consume ``data``; return the complete messages in stream order.
+
+        Each frame that had to be dropped leaves a ``(BAD_FRAME, b"")``
+        marker in its place, so that a consumer can count bad frames at
+        their position in the stream (deterministically), not when they
+        happened to be read.
+        """
         parts = (self._buf + data).split(b"\x00")
         self._buf = parts.pop()
+        out: list[tuple[int, bytes]] = []
+        bad = (BAD_FRAME, b"")
         if len(self._buf) > MAX_ENCODED:
             # no delimiter in sight: drop it, resynchronise at the next 0x00
             self.overflows += 1
             self._buf = b""
-        out: list[tuple[int, bytes]] = []
+            parts.append(b"")  # its marker goes after the complete blocks
+            over = True
+        else:
+            over = False
         lengths = self._lengths
         for block in parts:
             if not block:
                 continue
             if len(block) > MAX_ENCODED:
                 self.overflows += 1
+                out.append(bad)
                 continue
             try:
                 raw = cobs_decode(block)
             except FramingError:
                 self.cobs_errors += 1
+                out.append(bad)
                 continue
             if len(raw) < 3 or crc_hqx(raw[:-2], 0xFFFF) != raw[-2] | (raw[-1] << 8):
                 self.crc_errors += 1
+                out.append(bad)
                 continue
             msg_id = raw[0]
             want = lengths.get(msg_id)
             if want is None:
                 self.unknown_ids += 1
+                out.append(bad)
                 continue
             if len(raw) - 3 != want:
                 self.length_errors += 1
+                out.append(bad)
                 continue
             self.frames += 1
             out.append((msg_id, raw[1:-2]))
+        if over:
+            out.append(bad)
         return out

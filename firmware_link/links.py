@@ -215,7 +215,7 @@ class StreamLink(Link):
             return []
         self._stats.rx_bytes += len(data)
         msgs = self.decoder.feed(data)
-        self._stats.rx_frames += len(msgs)
+        self._stats.rx_frames = self.decoder.frames
         return msgs
 
     def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int) -> None:
@@ -233,8 +233,13 @@ class PtyLink(StreamLink):
             tty.setraw(fd, termios.TCSANOW)
         self.slave_path = os.ttyname(self._slave)
         self.url = f"pty://{self.slave_path}"
+        # non-blocking master: a read tries first and polls only when nothing
+        # is there yet, which saves a system call per tick in the pipelined loop
+        os.set_blocking(self.master, False)
         self._poll = select.poll()
         self._poll.register(self.master, select.POLLIN)
+        self._wpoll = select.poll()
+        self._wpoll.register(self.master, select.POLLOUT)
 
     def release_slave(self) -> None:
         """Close the rig's copy of the slave once the firmware holds it, so
@@ -247,21 +252,31 @@ class PtyLink(StreamLink):
         return self.master
 
     def _write(self, data: bytes) -> None:
-        try:
-            n = os.write(self.master, data)
-            while n < len(data):
-                data = data[n:]
+        while data:
+            try:
                 n = os.write(self.master, data)
-        except OSError as err:
-            raise LinkClosedError(f"pty {self.slave_path}: write failed: {err}") from err
+            except BlockingIOError:  # the tty buffer is full: the firmware is behind
+                self._wpoll.poll(100)
+                continue
+            except OSError as err:
+                raise LinkClosedError(f"pty {self.slave_path}: write failed: {err}") from err
+            data = data[n:]
 
     def _read(self, timeout: float | None) -> bytes:
+        try:
+            return os.read(self.master, 4096)
+        except BlockingIOError:
+            pass
+        except OSError as err:  # EIO: every slave fd is closed, the firmware is gone
+            raise LinkClosedError(f"pty {self.slave_path}: the other end closed ({err})") from err
         ms = -1 if timeout is None else max(0, int(timeout * 1000.0 + 0.999))
         if not self._poll.poll(ms):
             return b""
         try:
             return os.read(self.master, 4096)
-        except OSError as err:  # EIO: every slave fd is closed, the firmware is gone
+        except BlockingIOError:
+            return b""
+        except OSError as err:
             raise LinkClosedError(f"pty {self.slave_path}: the other end closed ({err})") from err
 
     def close(self) -> None:

@@ -44,6 +44,7 @@ def _echo_rtt_us(n: int) -> float:
         time.sleep(0.05)
         link.release_slave()
         fd = link.master
+        os.set_blocking(fd, True)  # the bare floor: blocking write, blocking read
         for _ in range(200):  # warm-up
             os.write(fd, frame)
             got = 0

@@ -76,6 +76,7 @@ class Plant:
         for f in fixtures or []:
             self.add_fixture(f)
         self.t = 0.0
+        self.ee: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._tau_ext = (0.0, 0.0)
         self._tau_motor = (0.0, 0.0)
         self._read()
@@ -98,12 +99,18 @@ class Plant:
         self._read()
 
     def _apply_fixtures(self) -> tuple[float, float]:
+        """Fixture forces at the current state; also reads the end effector."""
         cid = self._cid
         t1 = t2 = 0.0
+        head = pb.getLinkState(self.body, self.head, computeForwardKinematics=1, physicsClientId=cid)
+        self.ee = head[0]
+        if not self.fixtures:
+            return (t1, t2)
         qs = list(self.q)
         zeros = [0.0] * self.n
         for fx, link in self.fixtures:
-            ls = pb.getLinkState(self.body, link, computeForwardKinematics=1, physicsClientId=cid)
+            ls = head if link == self.head else pb.getLinkState(
+                self.body, link, computeForwardKinematics=1, physicsClientId=cid)
             p, _ = pb.multiplyTransforms(ls[4], ls[5], fx.local_point, (0, 0, 0, 1))
             f = fx.force(p, self.t)
             if f == (0.0, 0.0, 0.0):
@@ -118,7 +125,11 @@ class Plant:
         return (t1, t2)
 
     def step(self, tau: tuple[float, float]) -> None:
-        """Apply motor torques (N.m) and the fixtures' forces for one step."""
+        """Apply motor torques (N.m) and the fixtures' forces for one step.
+
+        Afterwards ``q``, ``dq``, ``tau_friction`` are those at the end of the
+        step; ``tau_ext`` and ``ee`` those at its start (the tick's state).
+        """
         self._tau_ext = self._apply_fixtures()
         self._tau_motor = tau
         pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=tau,

@@ -179,3 +179,25 @@ def test_rig_run_json(asan_firmware: Path, tmp_path: Path, capsys: pytest.Captur
     assert len(out["rmse_deg"]) == 2 and all(math.isfinite(x) for x in out["rmse_deg"])
     assert Path(out["log"]).is_file()
     assert {Path(f).name for f in out["figures"]} == {"angles.png", "duty.png", "currents.png", "adc.png"}
+
+
+def test_ctrl_c_tears_down_and_keeps_the_log(tmp_path: Path) -> None:
+    """SIGINT to `rig run` mid-run: exit 130, a readable log, no firmware left."""
+    import signal
+    import subprocess
+    import sys
+
+    with subprocess.Popen(
+            [sys.executable, "-m", "rig.cli", "run", "--out", str(tmp_path), "--no-figures"],
+            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True) as proc:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # wait for the loop to be running, not for a fixed time
+            if "running: 25 %" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(30) == 130, rest
+    assert "interrupted" in rest
+    lg = read_log(tmp_path / "run.mcap")
+    assert lg.complete and len(lg) > 0
+    assert lg.events[-1]["reason"] == "interrupted"

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from firmware_link import FrameDecoder, FramingError, load_catalogue
 from firmware_link.cobs import cobs_decode, cobs_encode
-from firmware_link.framing import crc16, decode_frame, encode_frame
+from firmware_link.framing import BAD_FRAME, crc16, decode_frame, encode_frame
 from rig.processes import build_firmware
 
 CAT = load_catalogue()
@@ -62,10 +62,12 @@ def test_decoder_resynchronises_after_garbage(chunks: list[tuple[bytes, int]], c
     data = bytes(stream)
     for i in range(0, len(data), 7):  # arbitrary read boundaries
         got += dec.feed(data[i:i + 7])
-    assert [g for g in got if g in expected] == expected
+    good = [g for g in got if g[0] != BAD_FRAME]
+    assert [g for g in good if g in expected] == expected
     # anything else that decoded would have to pass a CRC by chance: vanishingly rare
-    assert len(got) - len(expected) <= 1
-    assert dec.frames == len(got)
+    assert len(good) - len(expected) <= 1
+    assert dec.frames == len(good)
+    assert dec.bad_frames == len(got) - len(good)  # one marker per dropped frame
 
 
 @pytest.mark.parametrize("pos", range(12))
@@ -74,7 +76,7 @@ def test_corrupted_byte_is_counted_and_skipped(pos: int) -> None:
     frame[pos] ^= 0x10
     dec = FrameDecoder(LENGTHS)
     assert dec.feed(bytes(frame) + sensor_frame(6)) == [
-        (SENSOR.frame_id, SENSOR.encode(6, 0, 2048, 2000, 2048, 2049))]
+        (BAD_FRAME, b""), (SENSOR.frame_id, SENSOR.encode(6, 0, 2048, 2000, 2048, 2049))]
     assert dec.bad_frames == 1  # a CRC or a COBS error, depending on the byte hit
 
 
@@ -82,13 +84,13 @@ def test_bad_crc_is_counted_as_crc_error() -> None:
     raw = bytes((SENSOR.frame_id,)) + SENSOR.encode(1, 0, 1, 2, 3, 4)
     bad = raw + ((crc16(raw) ^ 1).to_bytes(2, "little"))
     dec = FrameDecoder(LENGTHS)
-    assert dec.feed(cobs_encode(bad) + b"\x00") == []
+    assert dec.feed(cobs_encode(bad) + b"\x00") == [(BAD_FRAME, b"")]
     assert dec.crc_errors == 1
 
 
 def test_overlong_garbage_is_dropped_and_counted() -> None:
     dec = FrameDecoder(LENGTHS)
-    assert dec.feed(b"\x01" * 100) == []
+    assert dec.feed(b"\x01" * 100) == [(BAD_FRAME, b"")]
     assert dec.overflows == 1
     assert dec.feed(b"\x00" + sensor_frame(1)) == [
         (SENSOR.frame_id, SENSOR.encode(1, 0, 2048, 2000, 2048, 2049))]
@@ -96,9 +98,9 @@ def test_overlong_garbage_is_dropped_and_counted() -> None:
 
 def test_wrong_length_and_unknown_id_are_counted() -> None:
     dec = FrameDecoder(LENGTHS)
-    assert dec.feed(encode_frame(SENSOR.frame_id, b"\x01\x02\x03")) == []
+    assert dec.feed(encode_frame(SENSOR.frame_id, b"\x01\x02\x03")) == [(BAD_FRAME, b"")]
     assert dec.length_errors == 1
-    assert dec.feed(encode_frame(0x7E, b"\x01" * 8)) == []
+    assert dec.feed(encode_frame(0x7E, b"\x01" * 8)) == [(BAD_FRAME, b"")]
     assert dec.unknown_ids == 1
 
 

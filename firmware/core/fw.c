@@ -269,6 +269,17 @@ static int advance_tick(fw_t *fw, uint16_t raw)
     return 1;
 }
 
+/* A SENSOR or CLOCK frame: advance the clock; 0 for a duplicate or stale tick. */
+static int accept_tick(fw_t *fw, uint16_t raw, uint32_t now_us)
+{
+    if (!advance_tick(fw, raw)) {
+        return 0;
+    }
+    fw->have_rx_us = 1;
+    fw->last_rx_us = now_us;
+    return 1;
+}
+
 static uint32_t timeout_ticks(const fw_t *fw)
 {
     uint32_t t = (uint32_t)fw->link_timeout_ms * fw->tick_rate_hz / 1000u;
@@ -388,11 +399,9 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
     if (proto_msgs_sensor_unpack(&s, payload, len) != 0) {
         return FW_ERR_LENGTH;
     }
-    if (!advance_tick(fw, s.tick)) {
+    if (!accept_tick(fw, s.tick, now_us)) {
         return FW_OK;
     }
-    fw->have_rx_us = 1;
-    fw->last_rx_us = now_us;
     gap = fw->tick - fw->last_sensor_tick;
     fw->last_sensor_tick = fw->tick;
     if (gap > timeout_ticks(fw)) {
@@ -434,11 +443,9 @@ static fw_status_t on_clock(fw_t *fw, const uint8_t *payload, size_t len, uint32
     if (proto_msgs_clock_unpack(&c, payload, len) != 0) {
         return FW_ERR_LENGTH;
     }
-    if (!advance_tick(fw, c.tick)) {
+    if (!accept_tick(fw, c.tick, now_us)) {
         return FW_OK;
     }
-    fw->have_rx_us = 1;
-    fw->last_rx_us = now_us;
     /* lockstep link-silence watchdog, in simulated ticks */
     if (fw->tick - fw->last_sensor_tick >= timeout_ticks(fw)) {
         enter_safe(fw, FW_FAULT_LINK_SILENCE);

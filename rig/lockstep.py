@@ -1,0 +1,248 @@
+"""The lockstep hot loop: one tick per iteration, the firmware's round trip hidden.
+
+Time model (DESIGN.md): the rig owns the clock. At tick k (t = k dt) the
+device samples the plant and SENSOR(k) goes out; the plant steps over
+[k, k+1) with the command in force; on a tick that owes a command
+(k % control_period == 0) the rig waits for COMMAND(k), which applies
+``latency`` ticks later (default 1: over [k+1, k+2), as a real board's
+would).
+
+Pipelining (latency >= 1). COMMAND(k) is not needed before step k+1, and
+SENSOR(k+1) depends only on the state after step k, so the rig sends
+SENSOR(k+1) *before* it waits for COMMAND(k): the firmware works on tick
+k+1 while the rig records tick k, and the rig's Python work overlaps the
+pty round trip instead of adding to it. The firmware still sees one
+ordered stream and answers each tick from the inputs up to it, so the run
+is exactly what a strictly alternating loop would give, byte for byte.
+Messages are consumed in stream order and a wait stops right after the
+awaited COMMAND; what follows stays queued for the next wait, so the
+telemetry recorded with tick k is always the telemetry of tick k.
+A firmware action (kill, suspend) due at tick k+1 turns the pipelining off
+for that tick, so that it lands after the firmware has answered tick k.
+
+A SENSOR suppressed by a fault is replaced by CLOCK(k): the wire is silent
+for data but the firmware's clock still advances, so its link-silence
+watchdog fires at the right simulated tick (docs/protocol.md).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from firmware_link import LinkClosedError
+from firmware_link.framing import BAD_FRAME, encode_frame
+from firmware_link.links import StreamLink
+from rig.errors import FirmwareExited, FirmwareStalled
+from rig.processes import FirmwareProcess, describe_exit
+from rig.recorder import Recorder
+from rig.trajectory import SigmoidTrajectory
+from sim import Plant
+from virtual_device import VirtualDevice
+
+STALL_DROPS = 3  # consecutive missing commands that mean the firmware stalled
+FirmwareAction = Callable[[FirmwareProcess], None]
+
+
+def stderr_tail(proc: FirmwareProcess | None) -> str:
+    if proc is None:
+        return ""
+    time.sleep(0.05)  # let the stderr reader catch the last lines
+    lines = proc.last_lines(5)
+    return ("; its last stderr lines:\n  " + "\n  ".join(lines)) if lines else ""
+
+
+def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+                 rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
+                 period: int, latency: int, command_timeout: float,
+                 sensor_gaps: Sequence[tuple[int, int]] = (),
+                 actions: Sequence[tuple[int, FirmwareAction]] = (),
+                 frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> int:
+    """Run ``n_ticks`` ticks; return the number run. Raises FirmwareExited/Stalled."""
+    dt = 1.0 / tick_rate_hz
+    cat = link.catalogue
+    sensor = cat["SENSOR"]
+    sensor_id, sensor_enc = sensor.frame_id, sensor.encode
+    clock_id, clock_enc = cat["CLOCK"].frame_id, cat["CLOCK"].encode
+    cmd_id, cmd_dec = cat["COMMAND"].frame_id, cat["COMMAND"].decode
+    tref_id, tref_dec = cat["TELEM_REF"].frame_id, cat["TELEM_REF"].decode
+    tctl_id, tctl_dec = cat["TELEM_CTRL"].frame_id, cat["TELEM_CTRL"].decode
+    duty_scale = cat["COMMAND"].scale("duty1", 1)
+    qd_scale = cat["TELEM_REF"].scale("q_d1", 1) * 0.017453292519943295  # deg -> rad
+    tau_scale = cat["TELEM_CTRL"].scale("tau1", 1)
+    s_scale = cat["TELEM_CTRL"].scale("s1", 1)
+    stats = link.stats
+    rtt = stats.rtt_ns
+    send_framed = link.send_framed
+    recv = link.recv
+    perf = time.perf_counter_ns
+    monotonic = time.monotonic
+    rec_tick = rec.tick
+    j1, j2 = device.joints
+    b1, b2 = j1.bridge, j2.bridge
+    m1, m2 = j1.motor, j2.motor
+    sample = device.sample
+    status_bits = device.status_bits
+    step = plant.step
+    gaps = deque(sensor_gaps)
+    todo = deque(sorted(actions, key=lambda a: a[0]))
+    backlog: deque[tuple[int, bytes]] = deque()
+    # counters recorded per tick count what the loop has consumed, in stream
+    # order: the link's own counters depend on when reads happened
+    consumed = 0
+    bad_consumed = 0
+
+    # the command in force and the latest telemetry (decoded integer signals come as ints)
+    duty1 = duty2 = 0.0
+    en1: float = 0
+    en2: float = 0
+    cmd_tick = -1
+    fw_state: float = 0
+    fw_faults: float = 0
+    qd1 = qd2 = tau1 = tau2 = s1 = s2 = 0.0
+    fw_bad: float = 0
+    pending: deque[tuple[int, int, tuple[float, ...]]] = deque()
+    drops_in_a_row = 0
+
+    def exited(k: int) -> FirmwareExited:
+        code = proc.wait(1.0) if proc else None
+        return FirmwareExited(f"the firmware exited at tick {k} ({describe_exit(code)})"
+                              + stderr_tail(proc), code, k)
+
+    def wait_command(k: int, t_sent: int) -> tuple[float, ...] | None:
+        """Consume the stream up to COMMAND(k); None if it never comes."""
+        nonlocal qd1, qd2, tau1, tau2, s1, s2, fw_bad, drops_in_a_row, consumed, bad_consumed
+        want = k & 0xFFF
+        deadline = 0.0
+        while True:
+            while backlog:
+                mid, payload = backlog.popleft()
+                consumed += 1
+                if mid == cmd_id:
+                    c = cmd_dec(payload)
+                    ahead = (int(c[0]) - want) & 0xFFF
+                    if ahead == 0:
+                        rtt.append(perf() - t_sent)
+                        drops_in_a_row = 0
+                        return c
+                    if ahead < 0x800:  # the answer to a later tick: ours was lost
+                        backlog.appendleft((mid, payload))
+                        consumed -= 1
+                        _drop(k)
+                        return None
+                    stats.late += 1
+                elif mid == tref_id:
+                    r = tref_dec(payload)
+                    qd1, qd2, fw_bad = r[2] * qd_scale, r[3] * qd_scale, r[4]
+                elif mid == tctl_id:
+                    r = tctl_dec(payload)
+                    tau1, tau2, s1, s2 = r[0] * tau_scale, r[1] * tau_scale, r[2] * s_scale, r[3] * s_scale
+                elif mid == BAD_FRAME:
+                    bad_consumed += 1
+                    consumed -= 1
+            try:
+                backlog.extend(recv(0.05))
+            except LinkClosedError:
+                raise exited(k) from None
+            if backlog:
+                continue
+            if proc is not None and not proc.alive():
+                raise exited(k)
+            now = monotonic()
+            if not deadline:
+                deadline = now + command_timeout
+            elif now > deadline:
+                _drop(k)
+                return None
+
+    def _drop(k: int) -> None:
+        nonlocal drops_in_a_row
+        stats.drops += 1
+        drops_in_a_row += 1
+        if drops_in_a_row >= STALL_DROPS:
+            raise FirmwareStalled(
+                f"the firmware stopped answering: no COMMAND for {STALL_DROPS} owed ticks in a row, "
+                f"{command_timeout:g} s each (last tick {k}); it is still running", k)
+        return
+
+    def prepare(k: int) -> tuple[Any, ...]:
+        """Sample the plant at tick k and build the frame that goes out."""
+        q = plant.q
+        adc = sample(q)
+        diag = status_bits()
+        while gaps and k >= gaps[0][1]:
+            gaps.popleft()
+        suppressed = bool(gaps) and gaps[0][0] <= k
+        if suppressed:
+            frame = encode_frame(clock_id, clock_enc(k & 0xFFF, 1))
+        else:
+            frame = encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
+        answer = True
+        if frame_filter is not None:
+            frame, answer = frame_filter(k, frame)
+        return frame, answer, suppressed, q, plant.dq, m1.current, m2.current, adc, diag
+
+    def send(k: int, frame: bytes) -> int:
+        while todo and todo[0][0] <= k:
+            act = todo.popleft()[1]
+            if proc is not None:
+                act(proc)
+        t = perf()
+        try:
+            send_framed(frame)
+        except LinkClosedError:
+            raise exited(k) from None
+        return t
+
+    cur = prepare(0)
+    t_cur = send(0, cur[0])
+    for k in range(n_ticks):
+        _, answer, suppressed, q, dq, i1, i2, adc, diag = cur
+        owed = answer and k % period == 0
+        if owed and latency == 0:
+            c = wait_command(k, t_cur)
+            if c is not None:
+                pending.append((k, k, c))
+        while pending and pending[0][0] <= k:
+            _, cmd_tick, c = pending.popleft()
+            fw_state = c[1]
+            duty1, duty2 = c[2] * duty_scale, c[3] * duty_scale
+            en1, en2 = c[4], c[5]
+            fw_faults = c[6]
+        v1, c1 = b1.output(duty1, en1 == 1)
+        v2, c2 = b2.output(duty2, en2 == 1)
+        tau = (m1.step(v1, c1, dq[0]), m2.step(v2, c2, dq[1]))
+        step(tau)  # the plant's ee and tau_ext are those of tick k, its q of k+1
+        (r1, r2), _ = traj(k * dt)
+        te = plant.tau_ext
+        tf = plant.tau_friction
+        ee = plant.ee
+        early = False
+        if k + 1 < n_ticks:
+            nxt = prepare(k + 1)
+            early = latency > 0 and not (todo and todo[0][0] <= k + 1)
+            if early:
+                t_nxt = send(k + 1, nxt[0])
+        if owed and latency > 0:
+            c = wait_command(k, t_cur)
+            if c is not None:
+                pending.append((k + latency, k, c))
+        rec_tick(k * 1_000_000_000 // tick_rate_hz, (
+            k, k * dt, q[0], q[1], dq[0], dq[1], r1, r2, tau[0], tau[1], te[0], te[1],
+            tf[0], tf[1], ee[0], ee[1], ee[2], i1, i2, v1, v2, adc[0], adc[1], adc[2], adc[3],
+            0 if suppressed else 1, diag, duty1, duty2, en1, en2, cmd_tick, fw_state, fw_faults,
+            qd1, qd2, tau1, tau2, s1, s2, fw_bad, stats.tx_frames, consumed, bad_consumed,
+            stats.drops,
+        ))
+        if progress is not None and k % 1000 == 0:
+            progress(k, n_ticks)
+        if k + 1 < n_ticks:
+            if not early:
+                t_nxt = send(k + 1, nxt[0])
+            cur, t_cur = nxt, t_nxt
+    if progress is not None:
+        progress(n_ticks, n_ticks)
+    return n_ticks
