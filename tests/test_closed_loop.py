@@ -201,3 +201,35 @@ def test_ctrl_c_tears_down_and_keeps_the_log(tmp_path: Path) -> None:
     lg = read_log(tmp_path / "run.mcap")
     assert lg.complete and len(lg) > 0
     assert lg.events[-1]["reason"] == "interrupted"
+
+
+FAKE_FIRMWARE = '''#!{python}
+"""A firmware from the future: answers HELLO with protocol 2."""
+import os, sys
+sys.path.insert(0, {root!r})
+from firmware_link import FrameDecoder, load_catalogue
+from firmware_link.framing import encode_frame
+cat = load_catalogue()
+fd = os.open(sys.argv[2], os.O_RDWR | os.O_NOCTTY)
+dec = FrameDecoder(cat.lengths)
+while True:
+    data = os.read(fd, 256)
+    if not data:
+        break
+    for mid, _ in dec.feed(data):
+        if mid == cat["HELLO"].frame_id:
+            os.write(fd, encode_frame(cat["IDENT"].frame_id, cat["IDENT"].encode(2, 9, 0, 0, 64, 1, 0)))
+'''
+
+
+def test_protocol_version_mismatch_is_refused(tmp_path: Path) -> None:
+    import sys
+
+    script = tmp_path / "future-firmware"
+    script.write_text(FAKE_FIRMWARE.format(python=sys.executable,
+                                           root=str(Path(__file__).resolve().parents[1])))
+    script.chmod(script.stat().st_mode | stat.S_IEXEC)
+    run = Run(scenario(1.0), tmp_path, firmware=script)
+    with pytest.raises(HandshakeError, match="firmware speaks protocol 2, the rig 1"):
+        run.execute()
+    assert run.proc is not None and gone(run.proc.pid)
