@@ -63,17 +63,20 @@ def write_figures(log: Log, out_dir: Path, title: str = "") -> list[Path]:
     fig.suptitle(f"{title} — PWM duty applied")
     paths.append(_save(fig, out_dir / "duty.png"))
 
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex=True)
     for j in range(2):
-        axes[j].plot(t, tk["current"][:, j] * 1000, lw=0.8, label="motor current")
-        axes[j].set_ylabel(f"I{j + 1} (mA)")
-        ax2 = axes[j].twinx()
-        ax2.plot(t, tk["tau_motor"][:, j] * 1000, color="tab:green", lw=0.6, alpha=0.7)
-        ax2.plot(t, tk["tau_ext"][:, j] * 1000, color="tab:purple", lw=0.8)
-        ax2.set_ylabel("mN.m: motor (green), phantom (purple)", fontsize=7)
-        axes[j].grid(alpha=0.3)
-    axes[1].set_xlabel("simulated time (s)")
-    fig.suptitle(f"{title} — currents and torques")
+        axes[j][0].plot(t, tk["current"][:, j] * 1000, lw=0.6)
+        axes[j][0].set_ylabel(f"I{j + 1} (mA)")
+        axes[j][1].plot(t, tk["tau_motor"][:, j] * 1000, lw=0.6, label="motor")
+        axes[j][1].plot(t, tk["tau_ext"][:, j] * 1000, lw=1.0, label="phantom (J^T f)")
+        axes[j][1].plot(t, tk["tau_friction"][:, j] * 1000, lw=0.6, alpha=0.7, label="gearbox friction")
+        axes[j][1].set_ylabel(f"joint {j + 1} torque (mN.m)")
+        for ax in axes[j]:
+            ax.grid(alpha=0.3)
+    axes[0][1].legend(fontsize=7, loc="upper right")
+    for ax in axes[1]:
+        ax.set_xlabel("simulated time (s)")
+    fig.suptitle(f"{title} — motor currents and joint torques (ground truth)")
     paths.append(_save(fig, out_dir / "currents.png"))
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 5), sharex=True)
