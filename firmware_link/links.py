@@ -57,7 +57,9 @@ class LinkStats:
         self.drops = 0
         #: commands that arrived for an older tick than the one awaited
         self.late = 0
-        #: round-trip times, SENSOR written -> COMMAND read (ns, wall clock)
+        #: round-trip times, SENSOR(k) written -> COMMAND(k) consumed (ns, wall clock);
+        #: in the pipelined lockstep loop SENSOR(k) leaves a tick early, so this
+        #: includes up to one loop period of queueing
         self.rtt_ns = array.array("q")
 
     @property

@@ -70,6 +70,8 @@ def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, A
     dt = 1.0 / sc.tick_rate_hz
     cat = load_catalogue()
 
+    # the pty floor drifts with the machine's load: measure it on both sides of the loop
+    echo_before = _echo_rtt_us(N_MICRO)
     with tempfile.TemporaryDirectory() as tmp:
         run = Run(sc, Path(tmp) / "run", firmware=firmware)
         res = run.execute()
@@ -109,7 +111,8 @@ def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, A
         row = tuple(0 for _ in range(len(TICK_STRUCT.unpack(bytes(TICK_STRUCT.size)))))
         recorder_us = _per_call_us(lambda: rec.tick(0, row))
         rec.close()
-    echo_us = _echo_rtt_us(N_MICRO)
+    echo_after = _echo_rtt_us(N_MICRO)
+    echo_us = 0.5 * (echo_before + echo_after)
     floor_us = bare_step + echo_us
     return {
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
@@ -124,11 +127,13 @@ def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, A
             "device_models": device_us,
             "encode_sensor": encode_us,
             "decode_answer": decode_us,
+            # pipelined: SENSOR(k) leaves one tick ahead, so this spans ~1.5 loop periods
             "link_round_trip_mean": rtt["mean"] if rtt else None,
             "link_round_trip_p50": rtt["p50"] if rtt else None,
             "recorder": recorder_us,
         },
-        "floor_us": {"pybullet_step": bare_step, "pty_echo_round_trip": echo_us},
+        "floor_us": {"pybullet_step": bare_step, "pty_echo_round_trip": echo_us,
+                     "pty_echo_before_loop": echo_before, "pty_echo_after_loop": echo_after},
         "rmse_deg": res.metrics.get("rmse_deg"),
     }
 
@@ -139,7 +144,9 @@ def format_bench(r: dict[str, Any]) -> str:
         f"lockstep loop: {r['loop_us_per_tick']:.1f} us/tick over {r['sim_seconds']:.0f} s simulated "
         f"= {r['real_time_factor']:.1f}x real time",
         f"floor: {r['floor_us_per_tick']:.1f} us/tick (PyBullet step {r['floor_us']['pybullet_step']:.1f} + "
-        f"pty echo {r['floor_us']['pty_echo_round_trip']:.1f}); floor ratio {r['floor_ratio']:.2f}",
+        f"pty echo {r['floor_us']['pty_echo_round_trip']:.1f}: {r['floor_us']['pty_echo_before_loop']:.1f} "
+        f"before the loop, {r['floor_us']['pty_echo_after_loop']:.1f} after); "
+        f"floor ratio {r['floor_ratio']:.2f}",
         "stages, each alone (us per tick):",
     ]
     for k, v in r["stages_us"].items():
