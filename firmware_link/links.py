@@ -132,7 +132,8 @@ class Link(ABC):
         """Messages that arrive within ``timeout`` s (returns at the first batch; [] on timeout)."""
 
     @abstractmethod
-    def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int) -> None:
+    def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int,
+                        telemetry_level: int = 0) -> None:
         """Raise :class:`BandwidthError` when the link cannot carry the traffic."""
 
     def close(self) -> None:
@@ -150,17 +151,26 @@ def frame_bytes(catalogue: Catalogue, name: str) -> int:
     return len(encode_frame(catalogue[name].frame_id, b"\xff" * catalogue[name].length))
 
 
+#: what the firmware sends each control step, by CONFIG.telemetry_level
+UPLINK_MESSAGES = {
+    0: ("TELEM_REF", "TELEM_CTRL", "COMMAND"),
+    1: ("TELEM_REF", "TELEM_CTRL", "TELEM_GAIN", "TELEM_IMP", "COMMAND"),
+}
+
+
 def check_serial_budget(
-    baud: int, tick_rate_hz: int, control_period_ticks: int, catalogue: Catalogue | None = None
+    baud: int, tick_rate_hz: int, control_period_ticks: int, catalogue: Catalogue | None = None,
+    telemetry_level: int = 0,
 ) -> dict[str, float]:
     """Bits per second each way at this tick rate; raise BandwidthError if over budget.
 
-    To the firmware: one SENSOR per tick. From it: TELEM_REF, TELEM_CTRL and
-    COMMAND per control step. 8N1 costs 10 bits a byte.
+    To the firmware: one SENSOR per tick. From it, per control step: the
+    messages of UPLINK_MESSAGES at that telemetry level. 8N1 costs 10 bits a byte.
     """
     cat = catalogue or load_catalogue()
     down_bytes = frame_bytes(cat, "SENSOR")
-    up_bytes = sum(frame_bytes(cat, n) for n in ("TELEM_REF", "TELEM_CTRL", "COMMAND"))
+    uplink = UPLINK_MESSAGES[telemetry_level]
+    up_bytes = sum(frame_bytes(cat, n) for n in uplink)
     down = down_bytes * BITS_PER_BYTE * tick_rate_hz
     up = up_bytes * BITS_PER_BYTE * tick_rate_hz / control_period_ticks
     worst = max(down, up)
@@ -169,7 +179,7 @@ def check_serial_budget(
         raise BandwidthError(
             f"{baud} baud cannot carry {tick_rate_hz} Hz: each tick sends {down_bytes} bytes "
             f"(SENSOR) to the firmware and each control step ({control_period_ticks} tick) "
-            f"brings {up_bytes} bytes back (TELEM_REF + TELEM_CTRL + COMMAND); at "
+            f"brings {up_bytes} bytes back ({' + '.join(uplink)}); at "
             f"{BITS_PER_BYTE} bits per byte (8N1) that is {down:.0f} bit/s down and "
             f"{up:.0f} bit/s up, over {MAX_UTILISATION:.0%} of {baud} = "
             f"{MAX_UTILISATION * baud:.0f} bit/s. Use at least {need:.0f} baud "
@@ -220,9 +230,11 @@ class StreamLink(Link):
         self._stats.rx_frames = self.decoder.frames
         return msgs
 
-    def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int) -> None:
+    def check_bandwidth(self, tick_rate_hz: int, control_period_ticks: int,
+                        telemetry_level: int = 0) -> None:
         if self.baud is not None:
-            check_serial_budget(self.baud, tick_rate_hz, control_period_ticks, self.catalogue)
+            check_serial_budget(self.baud, tick_rate_hz, control_period_ticks, self.catalogue,
+                                telemetry_level)
 
 
 class PtyLink(StreamLink):

@@ -36,6 +36,7 @@ class LinkConfig:
     bad_frame_limit: int
     pacing: str = "LOCKSTEP"
     tick_rate_hz: int = 1000
+    telemetry_level: int = 0
 
 
 def _wait_for(link: Link, msg_id: int, deadline: float, alive: Callable[[], bool],
@@ -107,7 +108,7 @@ def handshake(link: Link, cat: Catalogue, cfg: LinkConfig, params: dict[str, flo
     conf = cat["CONFIG"]
     link.send(conf.frame_id, conf.encode(controller[cfg.controller], cfg.control_period_ticks,
                                          cfg.link_timeout_ms, cfg.bad_frame_limit, len(waypoints),
-                                         len(params), 1))
+                                         len(params), 1, cfg.telemetry_level))
     ack = cat.decode_physical(cat["CONFIG_ACK"].frame_id,
                               _wait_for(link, cat["CONFIG_ACK"].frame_id, time.monotonic() + timeout,
                                         alive, "CONFIG_ACK"))

@@ -70,6 +70,11 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     cmd_id, cmd_dec = cat["COMMAND"].frame_id, cat["COMMAND"].decode
     tref_id, tref_dec = cat["TELEM_REF"].frame_id, cat["TELEM_REF"].decode
     tctl_id, tctl_dec = cat["TELEM_CTRL"].frame_id, cat["TELEM_CTRL"].decode
+    tgain_id, tgain_dec = cat["TELEM_GAIN"].frame_id, cat["TELEM_GAIN"].decode
+    timp_id, timp_dec = cat["TELEM_IMP"].frame_id, cat["TELEM_IMP"].decode
+    gain_scale = cat["TELEM_GAIN"].scale("k_a1", 1)
+    w_scale = cat["TELEM_IMP"].scale("w", 1)
+    fhat_scale = cat["TELEM_IMP"].scale("f_hat1", 1)
     duty_scale = cat["COMMAND"].scale("duty1", 1)
     qd_scale = cat["TELEM_REF"].scale("q_d1", 1) * 0.017453292519943295  # deg -> rad
     tau_scale = cat["TELEM_CTRL"].scale("tau1", 1)
@@ -103,6 +108,8 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     fw_state: float = 0
     fw_faults: float = 0
     qd1 = qd2 = tau1 = tau2 = s1 = s2 = 0.0
+    w = 1.0
+    fh1 = fh2 = ka1 = ka2 = kb1 = kb2 = 0.0
     fw_bad: float = 0
     pending: deque[tuple[int, int, tuple[float, ...]]] = deque()
     drops_in_a_row = 0
@@ -115,6 +122,7 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     def wait_command(k: int, t_sent: int) -> tuple[float, ...] | None:
         """Consume the stream up to COMMAND(k); None if it never comes."""
         nonlocal qd1, qd2, tau1, tau2, s1, s2, fw_bad, drops_in_a_row, consumed, bad_consumed
+        nonlocal w, fh1, fh2, ka1, ka2, kb1, kb2
         want = k & 0xFFF
         deadline = 0.0
         while True:
@@ -140,6 +148,13 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                 elif mid == tctl_id:
                     r = tctl_dec(payload)
                     tau1, tau2, s1, s2 = r[0] * tau_scale, r[1] * tau_scale, r[2] * s_scale, r[3] * s_scale
+                elif mid == tgain_id:
+                    r = tgain_dec(payload)
+                    ka1, ka2, kb1, kb2 = (r[0] * gain_scale, r[1] * gain_scale, r[2] * gain_scale,
+                                          r[3] * gain_scale)
+                elif mid == timp_id:
+                    r = timp_dec(payload)
+                    w, fh1, fh2 = r[0] * w_scale, r[1] * fhat_scale, r[2] * fhat_scale
                 elif mid == BAD_FRAME:
                     bad_consumed += 1
                     consumed -= 1
@@ -234,7 +249,8 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
             k, k * dt, q[0], q[1], dq[0], dq[1], r1, r2, tau[0], tau[1], te[0], te[1],
             tf[0], tf[1], ee[0], ee[1], ee[2], i1, i2, v1, v2, adc[0], adc[1], adc[2], adc[3],
             0 if suppressed else 1, diag, duty1, duty2, en1, en2, cmd_tick, fw_state, fw_faults,
-            qd1, qd2, tau1, tau2, s1, s2, fw_bad, stats.tx_frames, consumed, bad_consumed,
+            qd1, qd2, tau1, tau2, s1, s2, w, fh1, fh2, ka1, ka2, kb1, kb2,
+            fw_bad, stats.tx_frames, consumed, bad_consumed,
             stats.drops,
         ))
         if progress is not None and k % 1000 == 0:

@@ -20,12 +20,14 @@ from rig.errors import FirmwareExited, FirmwareStalled
 from rig.handshake import FirmwareIdentity, LinkConfig, handshake
 from rig.lockstep import run_lockstep
 from rig.metrics import compute_metrics
+from rig.presets import TELEMETRY_LEVEL
 from rig.processes import FirmwareProcess, describe_exit, resolve_firmware
 from rig.recorder import Recorder, read_log
 from rig.scenario import Scenario
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant, SpringPhantom
 from sim.fixtures import Fixture
+from sim.urdf import nominal_model
 from virtual_device import Profile, VirtualDevice, load_profile
 
 
@@ -83,11 +85,12 @@ def build_fixtures(sc: Scenario, profile: Profile) -> list[Fixture]:
 
 
 def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
-    c = sc.controller
+    """Everything the firmware is told at the handshake: its calibration and
+    nominal model of the device, then the controller's preset and overrides."""
     p = dict(device.firmware_calibration())
-    p.update(KP1=c.kp[0], KP2=c.kp[1], KI1=c.ki[0], KI2=c.ki[1], KD1=c.kd[0], KD2=c.kd[1],
-             SPEED_FILTER_HZ=c.speed_filter_hz, BACKEMF_COMP=1.0 if c.backemf_comp else 0.0,
-             TRAJ_STEEPNESS=sc.steepness)
+    p.update(nominal_model(device.profile))
+    p.update(sc.controller.firmware_params())
+    p["TRAJ_STEEPNESS"] = sc.steepness
     return p
 
 
@@ -166,12 +169,14 @@ class Run:
         ticks_done = 0
         try:
             link = open_link(self.link_url, cat)
-            link.check_bandwidth(sc.tick_rate_hz, period)
+            level = TELEMETRY_LEVEL[sc.controller.name]
+            link.check_bandwidth(sc.tick_rate_hz, period, level)
             self.proc = self._start_firmware(link)
             proc = self.proc
             cfg = LinkConfig(controller=sc.controller.name, control_period_ticks=period,
                              link_timeout_ms=sc.firmware.link_timeout_ms,
-                             bad_frame_limit=sc.firmware.bad_frame_limit, tick_rate_hz=sc.tick_rate_hz)
+                             bad_frame_limit=sc.firmware.bad_frame_limit, tick_rate_hz=sc.tick_rate_hz,
+                             telemetry_level=level)
             waypoints = sc.waypoints
             fid = handshake(link, cat, cfg, firmware_params(sc, device), waypoints,
                             alive=(proc.alive if proc else (lambda: True)))
@@ -181,7 +186,8 @@ class Run:
             plant.reset((math.radians(sc.initial_q_deg[0]), math.radians(sc.initial_q_deg[1])))
             traj = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in waypoints],
                                      sc.steepness)
-            meta = {"scenario": sc.name, "scenario_text": sc.text, "seed": sc.seed,
+            meta = {"scenario": sc.name, "controller": sc.controller.name,
+                    "preset": sc.controller.preset, "scenario_text": sc.text, "seed": sc.seed,
                     "profile": profile.name, "tick_rate_hz": sc.tick_rate_hz,
                     "control_period_ticks": period, "latency_ticks": sc.firmware.latency_ticks,
                     "firmware_version": fid.version, "protocol_version": fid.protocol_version,

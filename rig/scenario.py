@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from firmware_link.catalogue import load_catalogue
 from rig.errors import ScenarioError
+from rig.presets import CONTROLLERS, PRESETS, preset_params
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "lateral_bending.toml"
@@ -24,11 +26,19 @@ DEFAULT_SCENARIO = SCENARIO_DIR / "lateral_bending.toml"
 @dataclass
 class ControllerConfig:
     name: str = "PID"
-    kp: tuple[float, float] = (4.0, 4.0)
-    ki: tuple[float, float] = (20.0, 20.0)
-    kd: tuple[float, float] = (0.08, 0.08)
+    preset: str = "tuned"
+    #: firmware PARAMs over the preset, by catalogue name
+    params: dict[str, float] = field(default_factory=dict)
     speed_filter_hz: float = 25.0
     backemf_comp: bool = True
+    differentiator: str = "fd"  # "fd" filtered finite difference, "sta" super-twisting
+
+    def firmware_params(self) -> dict[str, float]:
+        out = preset_params(self.name, self.preset)
+        out.update(self.params)
+        out.update(SPEED_FILTER_HZ=self.speed_filter_hz, BACKEMF_COMP=1.0 if self.backemf_comp else 0.0,
+                   DIFF_MODE=1.0 if self.differentiator == "sta" else 0.0)
+        return out
 
 
 @dataclass
@@ -150,7 +160,6 @@ def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
 
 
 FIXTURE_TYPES = {"spring_phantom": ("stiffness", "rest_length", "anchor", "attachment")}
-CONTROLLERS = ("PID",)
 SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "initial", "pass")
 
 
@@ -196,13 +205,24 @@ def load_scenario(path: str | Path) -> Scenario:
             f"of {rate} Hz ticks")
 
     c = _Reader(p, "controller", data.get("controller", {}))
+    cname = c.string("name", "PID", CONTROLLERS)
+    preset = c.string("preset", "tuned", tuple(PRESETS[cname]))
+    raw_params = c.get("params", {}, lambda v: isinstance(v, dict),
+                       "a table of firmware parameters, NAME = number")
+    known = load_catalogue().choices("PARAM", "param_id")
+    overrides: dict[str, float] = {}
+    for key, v in raw_params.items():
+        if key not in known:
+            raise ScenarioError(f"{p}: controller.params.{key}: unknown firmware parameter; "
+                                f"known: {', '.join(sorted(known))}")
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ScenarioError(f"{p}: controller.params.{key}: expected a finite number, got {v!r}")
+        overrides[key] = float(v)
     ctl = ControllerConfig(
-        name=c.string("name", "PID", CONTROLLERS),
-        kp=c.pair("kp", [4.0, 4.0], lo=0.0),
-        ki=c.pair("ki", [20.0, 20.0], lo=0.0),
-        kd=c.pair("kd", [0.08, 0.08], lo=0.0),
+        name=cname, preset=preset, params=overrides,
         speed_filter_hz=c.number("speed_filter_hz", 25.0, lo=0.0, lo_open=True, hi=rate / 2),
         backemf_comp=c.boolean("backemf_comp", True),
+        differentiator=c.string("differentiator", "fd", ("fd", "sta")),
     )
     c.done()
 

@@ -22,6 +22,32 @@ def _inertial(mass: float, z: float, ixx: float, iyy: float, izz: float) -> str:
     )
 
 
+def nominal_model(profile: Profile) -> dict[str, float]:
+    """The firmware's nominal model (firmware/core/model.h) from the same numbers:
+    diagonal inertia at q = 0 about each axis (kg.m^2), gravity coefficients
+    (N.m) with g1 = sin q1 (G1_A + G1_B cos q2), g2 = G1_B cos q1 sin q2,
+    and the gearbox's Coulomb friction at the joint (N.m)."""
+    g = "geometry"
+    h2 = profile.number(f"{g}.q2_axis_height", positive=True)
+    hc = profile.number(f"{g}.head_com_height", positive=True)
+    mf = profile.number(f"{g}.frame_mass", positive=True)
+    zf = profile.number(f"{g}.frame_com_height")
+    mh = profile.number(f"{g}.head_mass", positive=True)
+    r = profile.number(f"{g}.head_radius", positive=True)
+    motor = MotorParams.from_profile(profile)
+    i_frame = mf * h2**2 / 12.0
+    i_head = 0.4 * mh * r**2
+    grav = 9.81
+    return {
+        "MODEL_M1": i_frame + motor.reflected_inertia + mf * zf**2 + i_head + mh * hc**2,
+        "MODEL_M2": i_head + motor.reflected_inertia + mh * (hc - h2) ** 2,
+        "MODEL_G1_A": grav * (mh * h2 + mf * zf),
+        "MODEL_G1_B": grav * mh * (hc - h2),
+        "MODEL_FRIC_B": 0.0,
+        "MODEL_FRIC_C": motor.coulomb_out,
+    }
+
+
 def build_urdf(profile: Profile) -> str:
     g = "geometry"
     h2 = profile.number(f"{g}.q2_axis_height", positive=True)

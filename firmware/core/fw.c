@@ -34,6 +34,48 @@ static void set_defaults(fw_params_t *p)
     p->motor.supply_v = 12.0f;
     p->motor.duty_max = 1.0f;
     p->motor.backemf_comp = 1;
+    for (j = 0; j < 2; ++j) {
+        p->smc.k[j] = 0.1f;
+        p->smc.h[j] = 0.05f;
+        p->asmc.h[j] = 0.05f;
+        p->asmc.ktr0[j] = 1.0f;
+        p->asmc.kc0[j] = 1.0f;
+        p->asmc.adapt_m[j] = 10.0f;
+        p->fsmc.kp[j] = 4.2f;
+        p->fsmc.ki[j] = 2.4f;
+        p->fsmc.kd[j] = 0.8f;
+        p->fsmc.eps_hat[j] = 3.0f;
+        p->fsmc.deps_max[j] = 3.0f;
+        p->fsmc.delta[j] = 0.05f;
+        p->fsmc.s_scale[j] = 0.1f;
+        p->fsmc.ds_scale[j] = 1.0f;
+        p->model.m[j] = 2.3e-3f;
+        p->model.fric_b[j] = 0.0f;
+        p->model.fric_c[j] = 0.0346f;
+    }
+    p->asmc.k_plus = 20.0f;
+    p->asmc.mu = 0.2f;
+    p->asmc.gamma0 = 2.5f;
+    p->asmc.gamma1 = 4.2f;
+    p->asmc.alpha = 0.5f;
+    p->asmc.lambda = 0.2f;
+    p->asmc.eps = 0.05f;
+    p->asmc.eps_s = 0.002f;
+    p->asmc.ratio_tau = 0.05f;
+    p->asmc.yield = 0;
+    p->imp.r = 0.1f;
+    p->imp.b = 3.0f;
+    p->imp.c = 1500.0f;
+    p->imp.k_r = 2.0f;
+    p->imp.k_y = 5.0f;
+    p->imp.yield = 0;
+    p->imp.enable = 1;
+    p->model.g1a = 0.0f;
+    p->model.g1b = 0.0f;
+    p->diff_mode = 0;
+    p->sta_l = 50.0f;
+    p->est_ko = 50.0f;
+    p->est_source = 0;
     p->tau_max = 0.29f;
     p->speed_filter_hz = 25.0f;
     p->pot_rail_margin = 8.0f;
@@ -64,6 +106,17 @@ static fw_status_t send(fw_t *fw, uint16_t id, const uint8_t *buf, size_t len)
 static void control_reset(fw_t *fw)
 {
     ctl_pid_reset(&fw->pid);
+    ctl_asmc_reset(&fw->asmc);
+    ctl_fsmc_reset(&fw->fsmc);
+    fw->fsmc.integral[0] = fw->fsmc.integral[1] = 0.0f;
+    imp_reset(&fw->imp);
+    sta_reset(&fw->sta[0]);
+    sta_reset(&fw->sta[1]);
+    est_momentum_reset(&fw->est);
+    fw->w = 1.0f;
+    fw->f_hat[0] = fw->f_hat[1] = 0.0f;
+    fw->k_a[0] = fw->k_a[1] = 0.0f;
+    fw->k_b[0] = fw->k_b[1] = 0.0f;
     fw->have_prev = 0;
     fw->omega_f[0] = fw->omega_f[1] = 0.0f;
     fw->duty[0] = fw->duty[1] = 0.0f;
@@ -114,7 +167,7 @@ static fw_status_t on_hello(fw_t *fw, const uint8_t *payload, size_t len)
     id.fw_minor = FW_VERSION_MINOR;
     id.fw_patch = FW_VERSION_PATCH;
     id.max_waypoints = FW_MAX_WAYPOINTS;
-    id.controllers = 1u; /* bit per controller id supported */
+    id.controllers = 0x0Fu; /* bit per controller id supported: PID, SMC, ASMC, FSMC */
     id.capabilities = 0u;
     if (proto_msgs_ident_pack(buf, &id, sizeof(buf)) < 0) {
         return FW_ERR_LENGTH;
@@ -158,6 +211,63 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
     case PROTO_MSGS_PARAM_PARAM_ID_Q2_MAX_DEG_CHOICE: p->q_max_deg[1] = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_POT_RAIL_MARGIN_CHOICE: p->pot_rail_margin = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_CURRENT_MAX_A_CHOICE: p->current_max_a = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_SMC_K1_CHOICE: p->smc.k[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_SMC_K2_CHOICE: p->smc.k[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_SMC_H1_CHOICE: p->smc.h[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_SMC_H2_CHOICE: p->smc.h[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_H1_CHOICE: p->asmc.h[0] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_H2_CHOICE: p->asmc.h[1] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KTR0_1_CHOICE: p->asmc.ktr0[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KTR0_2_CHOICE: p->asmc.ktr0[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KC0_1_CHOICE: p->asmc.kc0[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KC0_2_CHOICE: p->asmc.kc0[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KPLUS_CHOICE: p->asmc.k_plus = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_MU_CHOICE: p->asmc.mu = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ADAPT_M1_CHOICE: p->asmc.adapt_m[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ADAPT_M2_CHOICE: p->asmc.adapt_m[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA0_CHOICE: p->asmc.gamma0 = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA1_CHOICE: p->asmc.gamma1 = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ALPHA_CHOICE: p->asmc.alpha = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_LAMBDA_CHOICE: p->asmc.lambda = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_CHOICE: p->asmc.eps = v; ok = ok && v >= 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_S_CHOICE: p->asmc.eps_s = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_RATIO_TAU_CHOICE: p->asmc.ratio_tau = v; ok = ok && v >= 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_YIELD_CHOICE:
+        p->asmc.yield = v != 0.0f;
+        p->imp.yield = p->asmc.yield;
+        break;
+    case PROTO_MSGS_PARAM_PARAM_ID_IMP_R_CHOICE: p->imp.r = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_IMP_B_CHOICE: p->imp.b = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_IMP_C_CHOICE: p->imp.c = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_IMP_KR_CHOICE: p->imp.k_r = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_IMP_KY_CHOICE: p->imp.k_y = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_IMP_ENABLE_CHOICE: p->imp.enable = v != 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KP1_CHOICE: p->fsmc.kp[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KP2_CHOICE: p->fsmc.kp[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KI1_CHOICE: p->fsmc.ki[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KI2_CHOICE: p->fsmc.ki[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KD1_CHOICE: p->fsmc.kd[0] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KD2_CHOICE: p->fsmc.kd[1] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_EPS_HAT1_CHOICE: p->fsmc.eps_hat[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_EPS_HAT2_CHOICE: p->fsmc.eps_hat[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DEPS_MAX1_CHOICE: p->fsmc.deps_max[0] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DEPS_MAX2_CHOICE: p->fsmc.deps_max[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DELTA1_CHOICE: p->fsmc.delta[0] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DELTA2_CHOICE: p->fsmc.delta[1] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_S_SCALE1_CHOICE: p->fsmc.s_scale[0] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_S_SCALE2_CHOICE: p->fsmc.s_scale[1] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DS_SCALE1_CHOICE: p->fsmc.ds_scale[0] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DS_SCALE2_CHOICE: p->fsmc.ds_scale[1] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_M1_CHOICE: p->model.m[0] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_M2_CHOICE: p->model.m[1] = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_A_CHOICE: p->model.g1a = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_B_CHOICE: p->model.g1b = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_B_CHOICE: p->model.fric_b[0] = p->model.fric_b[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_C_CHOICE: p->model.fric_c[0] = p->model.fric_c[1] = v; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_DIFF_MODE_CHOICE: p->diff_mode = v != 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_STA_L_CHOICE: p->sta_l = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_EST_KO_CHOICE: p->est_ko = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_EST_SOURCE_CHOICE: p->est_source = v != 0.0f; break;
     default: ok = 0; break;
     }
     if (!ok) {
@@ -202,7 +312,7 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
     }
     memset(&a, 0, sizeof(a));
     a.result = PROTO_MSGS_CONFIG_ACK_RESULT_OK_CHOICE;
-    if (c.controller != PROTO_MSGS_CONFIG_CONTROLLER_PID_CHOICE) {
+    if (c.controller > (uint8_t)FW_CTL_FSMC) {
         a.result = PROTO_MSGS_CONFIG_ACK_RESULT_BAD_CONTROLLER_CHOICE;
     } else if (c.control_period_ticks == 0u) {
         a.result = PROTO_MSGS_CONFIG_ACK_RESULT_BAD_PERIOD_CHOICE;
@@ -222,6 +332,7 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
         fw->period_ticks = c.control_period_ticks;
         fw->link_timeout_ms = c.link_timeout_ms ? c.link_timeout_ms : 1u;
         fw->bad_frame_limit = c.bad_frame_limit ? c.bad_frame_limit : 1u;
+        fw->telemetry_level = c.telemetry_level;
         fw->traj.n = c.n_waypoints;
         /* first-order low-pass, exact discretisation: a = 1 - exp(-2 pi fc dt) */
         fw->alpha = 1.0f - expf(-6.2831853f * fw->p.speed_filter_hz * dt);
@@ -305,30 +416,89 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
     const float dt = (float)fw->period_ticks / (float)fw->tick_rate_hz;
     const float t = (float)fw->tick / (float)fw->tick_rate_hz;
     const uint16_t adc_pot[2] = {s->adc_pot1, s->adc_pot2};
+    const uint16_t adc_cur[2] = {s->adc_cur1, s->adc_cur2};
+    const fw_params_t *p = &fw->p;
     traj_sample_t r;
-    float q[2], delta[2], ddelta[2];
+    ctl_in_t in;
+    ctl_out_t out;
+    float tau_m[2];
     int j;
     traj_eval(&fw->traj, t, &r);
     for (j = 0; j < 2; ++j) {
-        q[j] = ((float)adc_pot[j] - fw->p.pot[j].zero_counts) * fw->p.pot[j].per_count * DEG2RAD;
+        const float amps = ((float)adc_cur[j] - p->cur[j].zero_counts) * p->cur[j].per_count;
+        in.q[j] = ((float)adc_pot[j] - p->pot[j].zero_counts) * p->pot[j].per_count * DEG2RAD;
         if (fw->have_prev) {
-            const float omega = (q[j] - fw->prev_q[j]) / dt;
+            const float omega = (in.q[j] - fw->prev_q[j]) / dt;
             fw->omega_f[j] += fw->alpha * (omega - fw->omega_f[j]);
         }
-        fw->prev_q[j] = q[j];
-        fw->q_d[j] = r.q[j];
-        delta[j] = q[j] - r.q[j];
-        /* delta_dot from the filtered speed and the planner's analytic q_dot_d */
-        ddelta[j] = fw->omega_f[j] - r.dq[j];
-        fw->s[j] = delta[j];
+        fw->prev_q[j] = in.q[j];
+        in.dq[j] = fw->omega_f[j];
+        /* the motor torque the observer balances: measured (Kt_out I) or commanded */
+        tau_m[j] = p->est_source ? fw->tau[j] : p->motor.kt_out * amps;
     }
     fw->have_prev = 1;
+    in.dt = dt;
+
+    /* interaction torque and weighting (seed-1 eq. 5-6) */
+    est_momentum_step(&fw->est, &p->model, p->est_ko, in.q, in.dq, tau_m, dt);
+    fw->f_hat[0] = in.f_hat[0] = fw->est.r[0];
+    fw->f_hat[1] = in.f_hat[1] = fw->est.r[1];
+    fw->w = (fw->controller == FW_CTL_ASMC) ? imp_weight(&p->imp, in.f_hat) : 1.0f;
+    in.w = fw->w;
+
+    /* desired trajectory: the plan, shaped by eq. 7 under the impedance controller */
+    if (fw->controller == FW_CTL_ASMC) {
+        imp_shape(&p->imp, &fw->imp, fw->w, r.q, r.dq, r.ddq, in.q, in.dq, dt);
+        for (j = 0; j < 2; ++j) {
+            in.qd[j] = fw->imp.qd[j];
+            in.dqd[j] = fw->imp.dqd[j];
+            in.ddqd[j] = fw->imp.ddqd[j];
+        }
+    } else {
+        for (j = 0; j < 2; ++j) {
+            in.qd[j] = r.q[j];
+            in.dqd[j] = r.dq[j];
+            in.ddqd[j] = r.ddq[j];
+        }
+    }
+    for (j = 0; j < 2; ++j) {
+        fw->q_d[j] = in.qd[j];
+        /* delta_b: seed-1 eq. 44-48 (STA on delta_a) or the filtered speed minus dq_d */
+        in.ddelta[j] = p->diff_mode ? sta_step(&fw->sta[j], in.q[j] - in.qd[j], p->sta_l, dt)
+                                    : in.dq[j] - in.dqd[j];
+    }
     if (fw->state != FW_STATE_RUN) {
         return;
     }
-    ctl_pid_step(&fw->p.pid, &fw->pid, delta, ddelta, dt, fw->p.tau_max, fw->tau);
+    switch ((fw_controller_t)fw->controller) {
+    case FW_CTL_SMC: ctl_smc_step(&p->smc, &in, &out); break;
+    case FW_CTL_ASMC: ctl_asmc_step(&p->asmc, &p->model, &fw->asmc, &in, &out); break;
+    case FW_CTL_FSMC: ctl_fsmc_step(&p->fsmc, &p->model, &fw->fsmc, &in, &out); break;
+    case FW_CTL_PID:
+    default: {
+        float delta[2];
+        delta[0] = in.q[0] - in.qd[0];
+        delta[1] = in.q[1] - in.qd[1];
+        ctl_pid_step(&p->pid, &fw->pid, delta, in.ddelta, dt, p->tau_max, out.tau);
+        for (j = 0; j < 2; ++j) {
+            out.s[j] = delta[j];
+            out.k_a[j] = out.k_b[j] = 0.0f;
+        }
+        break;
+    }
+    }
     for (j = 0; j < 2; ++j) {
-        fw->duty[j] = motor_duty(&fw->p.motor, fw->tau[j], fw->omega_f[j]);
+        float tau = out.tau[j];
+        if (tau > p->tau_max) {
+            tau = p->tau_max;
+        } else if (tau < -p->tau_max) {
+            tau = -p->tau_max;
+        }
+        fw->tau[j] = tau;
+        fw->s[j] = out.s[j];
+        fw->k_a[j] = out.k_a[j];
+        fw->k_b[j] = out.k_b[j];
+        fw->duty[j] = motor_duty(&p->motor, tau, in.dq[j]);
     }
     fw->enable = 3u;
 }
@@ -357,6 +527,28 @@ static fw_status_t send_outputs(fw_t *fw)
     (void)proto_msgs_telem_ctrl_pack(buf, &tc, sizeof(buf));
     if (send(fw, PROTO_MSGS_TELEM_CTRL_FRAME_ID, buf, PROTO_MSGS_TELEM_CTRL_LENGTH) != FW_OK) {
         st = FW_ERR_SEND;
+    }
+
+    if (fw->telemetry_level >= 1u) {
+        struct proto_msgs_telem_gain_t tg;
+        struct proto_msgs_telem_imp_t ti;
+        tg.k_a1 = proto_msgs_telem_gain_k_a1_encode(fw->k_a[0]);
+        tg.k_a2 = proto_msgs_telem_gain_k_a2_encode(fw->k_a[1]);
+        tg.k_b1 = proto_msgs_telem_gain_k_b1_encode(fw->k_b[0]);
+        tg.k_b2 = proto_msgs_telem_gain_k_b2_encode(fw->k_b[1]);
+        (void)proto_msgs_telem_gain_pack(buf, &tg, sizeof(buf));
+        if (send(fw, PROTO_MSGS_TELEM_GAIN_FRAME_ID, buf, PROTO_MSGS_TELEM_GAIN_LENGTH) != FW_OK) {
+            st = FW_ERR_SEND;
+        }
+        ti.w = proto_msgs_telem_imp_w_encode(fw->w);
+        ti.f_hat1 = proto_msgs_telem_imp_f_hat1_encode(fw->f_hat[0]);
+        ti.f_hat2 = proto_msgs_telem_imp_f_hat2_encode(fw->f_hat[1]);
+        ti.ddelta_src = (uint8_t)fw->p.diff_mode;
+        ti.spare = 0u;
+        (void)proto_msgs_telem_imp_pack(buf, &ti, sizeof(buf));
+        if (send(fw, PROTO_MSGS_TELEM_IMP_FRAME_ID, buf, PROTO_MSGS_TELEM_IMP_LENGTH) != FW_OK) {
+            st = FW_ERR_SEND;
+        }
     }
 
     c.tick_echo = fw->tick_raw;

@@ -13,9 +13,17 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "ctl.h"
+#include "ctl_asmc.h"
+#include "ctl_fsmc.h"
 #include "ctl_pid.h"
+#include "ctl_smc.h"
+#include "diff_sta.h"
+#include "est_momentum.h"
 #include "fw_config.h"
 #include "hal.h"
+#include "impedance.h"
+#include "model.h"
 #include "motor.h"
 #include "traj.h"
 
@@ -49,8 +57,20 @@ typedef struct {
     float per_count;      /* deg per count (pot) or A per count (current) */
 } fw_calib_t;
 
+/* CONFIG.controller (catalogue value table) */
+typedef enum { FW_CTL_PID = 0, FW_CTL_SMC = 1, FW_CTL_ASMC = 2, FW_CTL_FSMC = 3 } fw_controller_t;
+
 typedef struct {
     ctl_pid_gains_t pid;
+    ctl_smc_params_t smc;
+    ctl_asmc_params_t asmc;
+    imp_params_t imp;
+    ctl_fsmc_params_t fsmc;
+    model_t model;
+    int diff_mode;         /* 0 filtered finite difference, 1 super-twisting (seed-1 eq. 44-48) */
+    float sta_l;           /* rad/s^2, Lipschitz bound of the STA */
+    float est_ko;          /* 1/s, momentum-observer gain */
+    int est_source;        /* 0 measured current, 1 commanded torque */
     fw_calib_t pot[2];
     fw_calib_t cur[2];
     motor_model_t motor;
@@ -89,7 +109,17 @@ typedef struct {
     uint32_t last_rx_us;
 
     /* control */
+    uint8_t telemetry_level;
     ctl_pid_state_t pid;
+    ctl_asmc_state_t asmc;
+    ctl_fsmc_state_t fsmc;
+    imp_state_t imp;
+    sta_t sta[2];
+    est_momentum_t est;
+    float w;
+    float f_hat[2];
+    float k_a[2];
+    float k_b[2];
     int have_prev;
     float prev_q[2];
     float omega_f[2];

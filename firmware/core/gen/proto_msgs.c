@@ -456,6 +456,7 @@ int proto_msgs_config_pack(
     dst_p[5] |= pack_left_shift_u8(src_p->n_waypoints, 0u, 0xffu);
     dst_p[6] |= pack_left_shift_u8(src_p->n_params, 0u, 0xffu);
     dst_p[7] |= pack_left_shift_u8(src_p->start, 0u, 0x01u);
+    dst_p[7] |= pack_left_shift_u8(src_p->telemetry_level, 1u, 0x06u);
 
     return (8);
 }
@@ -477,6 +478,7 @@ int proto_msgs_config_unpack(
     dst_p->n_waypoints = unpack_right_shift_u8(src_p[5], 0u, 0xffu);
     dst_p->n_params = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
     dst_p->start = unpack_right_shift_u8(src_p[7], 0u, 0x01u);
+    dst_p->telemetry_level = unpack_right_shift_u8(src_p[7], 1u, 0x06u);
 
     return (0);
 }
@@ -634,6 +636,26 @@ bool proto_msgs_config_start_is_in_range(uint8_t value)
 bool proto_msgs_config_start_is_in_phys_range(float value)
 {
     return ((value >= 0.0f) && (value <= 1.0f));
+}
+
+uint8_t proto_msgs_config_telemetry_level_encode(float value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(roundf(value)));
+}
+
+float proto_msgs_config_telemetry_level_decode(uint8_t value)
+{
+    return ((float)value);
+}
+
+bool proto_msgs_config_telemetry_level_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool proto_msgs_config_telemetry_level_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 3.0f));
 }
 
 int proto_msgs_config_ack_pack(
@@ -1814,4 +1836,318 @@ bool proto_msgs_telem_ctrl_s2_is_in_range(int16_t value)
 bool proto_msgs_telem_ctrl_s2_is_in_phys_range(float value)
 {
     return ((value >= -3.2768f) && (value <= 3.2767f));
+}
+
+int proto_msgs_telem_gain_pack(
+    uint8_t *dst_p,
+    const struct proto_msgs_telem_gain_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->k_a1, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->k_a1, 8u, 0xffu);
+    dst_p[2] |= pack_left_shift_u16(src_p->k_a2, 0u, 0xffu);
+    dst_p[3] |= pack_right_shift_u16(src_p->k_a2, 8u, 0xffu);
+    dst_p[4] |= pack_left_shift_u16(src_p->k_b1, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(src_p->k_b1, 8u, 0xffu);
+    dst_p[6] |= pack_left_shift_u16(src_p->k_b2, 0u, 0xffu);
+    dst_p[7] |= pack_right_shift_u16(src_p->k_b2, 8u, 0xffu);
+
+    return (8);
+}
+
+int proto_msgs_telem_gain_unpack(
+    struct proto_msgs_telem_gain_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->k_a1 = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->k_a1 |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    dst_p->k_a2 = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+    dst_p->k_a2 |= unpack_left_shift_u16(src_p[3], 8u, 0xffu);
+    dst_p->k_b1 = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    dst_p->k_b1 |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    dst_p->k_b2 = unpack_right_shift_u16(src_p[6], 0u, 0xffu);
+    dst_p->k_b2 |= unpack_left_shift_u16(src_p[7], 8u, 0xffu);
+
+    return (0);
+}
+
+int proto_msgs_telem_gain_init(struct proto_msgs_telem_gain_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct proto_msgs_telem_gain_t));
+
+    return 0;
+}
+
+uint16_t proto_msgs_telem_gain_k_a1_encode(float value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(roundf(value / 0.001f)));
+}
+
+float proto_msgs_telem_gain_k_a1_decode(uint16_t value)
+{
+    return ((float)value * 0.001f);
+}
+
+bool proto_msgs_telem_gain_k_a1_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_gain_k_a1_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 65.535f));
+}
+
+uint16_t proto_msgs_telem_gain_k_a2_encode(float value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(roundf(value / 0.001f)));
+}
+
+float proto_msgs_telem_gain_k_a2_decode(uint16_t value)
+{
+    return ((float)value * 0.001f);
+}
+
+bool proto_msgs_telem_gain_k_a2_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_gain_k_a2_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 65.535f));
+}
+
+uint16_t proto_msgs_telem_gain_k_b1_encode(float value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(roundf(value / 0.001f)));
+}
+
+float proto_msgs_telem_gain_k_b1_decode(uint16_t value)
+{
+    return ((float)value * 0.001f);
+}
+
+bool proto_msgs_telem_gain_k_b1_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_gain_k_b1_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 65.535f));
+}
+
+uint16_t proto_msgs_telem_gain_k_b2_encode(float value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(roundf(value / 0.001f)));
+}
+
+float proto_msgs_telem_gain_k_b2_decode(uint16_t value)
+{
+    return ((float)value * 0.001f);
+}
+
+bool proto_msgs_telem_gain_k_b2_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_gain_k_b2_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 65.535f));
+}
+
+int proto_msgs_telem_imp_pack(
+    uint8_t *dst_p,
+    const struct proto_msgs_telem_imp_t *src_p,
+    size_t size)
+{
+    uint16_t f_hat1;
+    uint16_t f_hat2;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    memset(&dst_p[0], 0, 8);
+
+    dst_p[0] |= pack_left_shift_u16(src_p->w, 0u, 0xffu);
+    dst_p[1] |= pack_right_shift_u16(src_p->w, 8u, 0xffu);
+    f_hat1 = (uint16_t)src_p->f_hat1;
+    dst_p[2] |= pack_left_shift_u16(f_hat1, 0u, 0xffu);
+    dst_p[3] |= pack_right_shift_u16(f_hat1, 8u, 0xffu);
+    f_hat2 = (uint16_t)src_p->f_hat2;
+    dst_p[4] |= pack_left_shift_u16(f_hat2, 0u, 0xffu);
+    dst_p[5] |= pack_right_shift_u16(f_hat2, 8u, 0xffu);
+    dst_p[6] |= pack_left_shift_u8(src_p->ddelta_src, 0u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->spare, 0u, 0xffu);
+
+    return (8);
+}
+
+int proto_msgs_telem_imp_unpack(
+    struct proto_msgs_telem_imp_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    uint16_t f_hat1;
+    uint16_t f_hat2;
+
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->w = unpack_right_shift_u16(src_p[0], 0u, 0xffu);
+    dst_p->w |= unpack_left_shift_u16(src_p[1], 8u, 0xffu);
+    f_hat1 = unpack_right_shift_u16(src_p[2], 0u, 0xffu);
+    f_hat1 |= unpack_left_shift_u16(src_p[3], 8u, 0xffu);
+    dst_p->f_hat1 = (int16_t)f_hat1;
+    f_hat2 = unpack_right_shift_u16(src_p[4], 0u, 0xffu);
+    f_hat2 |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
+    dst_p->f_hat2 = (int16_t)f_hat2;
+    dst_p->ddelta_src = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
+    dst_p->spare = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
+
+    return (0);
+}
+
+int proto_msgs_telem_imp_init(struct proto_msgs_telem_imp_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct proto_msgs_telem_imp_t));
+
+    return 0;
+}
+
+uint16_t proto_msgs_telem_imp_w_encode(float value)
+{
+    return (uint16_t)(cantools_unsigned_from_double(roundf(value / 2e-05f)));
+}
+
+float proto_msgs_telem_imp_w_decode(uint16_t value)
+{
+    return ((float)value * 2e-05f);
+}
+
+bool proto_msgs_telem_imp_w_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_imp_w_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 1.3107f));
+}
+
+int16_t proto_msgs_telem_imp_f_hat1_encode(float value)
+{
+    return (int16_t)(roundf(value / 1e-05f));
+}
+
+float proto_msgs_telem_imp_f_hat1_decode(int16_t value)
+{
+    return ((float)value * 1e-05f);
+}
+
+bool proto_msgs_telem_imp_f_hat1_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_imp_f_hat1_is_in_phys_range(float value)
+{
+    return ((value >= -0.32768f) && (value <= 0.32767f));
+}
+
+int16_t proto_msgs_telem_imp_f_hat2_encode(float value)
+{
+    return (int16_t)(roundf(value / 1e-05f));
+}
+
+float proto_msgs_telem_imp_f_hat2_decode(int16_t value)
+{
+    return ((float)value * 1e-05f);
+}
+
+bool proto_msgs_telem_imp_f_hat2_is_in_range(int16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_imp_f_hat2_is_in_phys_range(float value)
+{
+    return ((value >= -0.32768f) && (value <= 0.32767f));
+}
+
+uint8_t proto_msgs_telem_imp_ddelta_src_encode(float value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(roundf(value)));
+}
+
+float proto_msgs_telem_imp_ddelta_src_decode(uint8_t value)
+{
+    return ((float)value);
+}
+
+bool proto_msgs_telem_imp_ddelta_src_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_imp_ddelta_src_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 255.0f));
+}
+
+uint8_t proto_msgs_telem_imp_spare_encode(float value)
+{
+    return (uint8_t)(cantools_unsigned_from_double(roundf(value)));
+}
+
+float proto_msgs_telem_imp_spare_decode(uint8_t value)
+{
+    return ((float)value);
+}
+
+bool proto_msgs_telem_imp_spare_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool proto_msgs_telem_imp_spare_is_in_phys_range(float value)
+{
+    return ((value >= 0.0f) && (value <= 255.0f));
 }

@@ -56,6 +56,8 @@ extern "C" {
 #define PROTO_MSGS_CLOCK_FRAME_ID (0x42u)
 #define PROTO_MSGS_TELEM_REF_FRAME_ID (0x50u)
 #define PROTO_MSGS_TELEM_CTRL_FRAME_ID (0x51u)
+#define PROTO_MSGS_TELEM_GAIN_FRAME_ID (0x52u)
+#define PROTO_MSGS_TELEM_IMP_FRAME_ID (0x53u)
 
 /* Frame lengths in bytes. */
 #define PROTO_MSGS_HELLO_LENGTH (4u)
@@ -69,6 +71,8 @@ extern "C" {
 #define PROTO_MSGS_CLOCK_LENGTH (2u)
 #define PROTO_MSGS_TELEM_REF_LENGTH (8u)
 #define PROTO_MSGS_TELEM_CTRL_LENGTH (8u)
+#define PROTO_MSGS_TELEM_GAIN_LENGTH (8u)
+#define PROTO_MSGS_TELEM_IMP_LENGTH (8u)
 
 /* Extended or standard frame types. */
 #define PROTO_MSGS_HELLO_IS_EXTENDED (0)
@@ -82,6 +86,8 @@ extern "C" {
 #define PROTO_MSGS_CLOCK_IS_EXTENDED (0)
 #define PROTO_MSGS_TELEM_REF_IS_EXTENDED (0)
 #define PROTO_MSGS_TELEM_CTRL_IS_EXTENDED (0)
+#define PROTO_MSGS_TELEM_GAIN_IS_EXTENDED (0)
+#define PROTO_MSGS_TELEM_IMP_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 
@@ -91,6 +97,9 @@ extern "C" {
 #define PROTO_MSGS_HELLO_PACING_REALTIME_CHOICE (1u)
 
 #define PROTO_MSGS_CONFIG_CONTROLLER_PID_CHOICE (0u)
+#define PROTO_MSGS_CONFIG_CONTROLLER_SMC_CHOICE (1u)
+#define PROTO_MSGS_CONFIG_CONTROLLER_ASMC_CHOICE (2u)
+#define PROTO_MSGS_CONFIG_CONTROLLER_FSMC_CHOICE (3u)
 
 #define PROTO_MSGS_CONFIG_ACK_RESULT_OK_CHOICE (0u)
 #define PROTO_MSGS_CONFIG_ACK_RESULT_BAD_CONTROLLER_CHOICE (1u)
@@ -105,6 +114,10 @@ extern "C" {
 #define PROTO_MSGS_PARAM_PARAM_ID_KI2_CHOICE (3u)
 #define PROTO_MSGS_PARAM_PARAM_ID_KD1_CHOICE (4u)
 #define PROTO_MSGS_PARAM_PARAM_ID_KD2_CHOICE (5u)
+#define PROTO_MSGS_PARAM_PARAM_ID_SMC_K1_CHOICE (6u)
+#define PROTO_MSGS_PARAM_PARAM_ID_SMC_K2_CHOICE (7u)
+#define PROTO_MSGS_PARAM_PARAM_ID_SMC_H1_CHOICE (8u)
+#define PROTO_MSGS_PARAM_PARAM_ID_SMC_H2_CHOICE (9u)
 #define PROTO_MSGS_PARAM_PARAM_ID_POT1_ZERO_COUNTS_CHOICE (10u)
 #define PROTO_MSGS_PARAM_PARAM_ID_POT1_DEG_PER_COUNT_CHOICE (11u)
 #define PROTO_MSGS_PARAM_PARAM_ID_POT2_ZERO_COUNTS_CHOICE (12u)
@@ -128,6 +141,56 @@ extern "C" {
 #define PROTO_MSGS_PARAM_PARAM_ID_Q2_MAX_DEG_CHOICE (43u)
 #define PROTO_MSGS_PARAM_PARAM_ID_POT_RAIL_MARGIN_CHOICE (44u)
 #define PROTO_MSGS_PARAM_PARAM_ID_CURRENT_MAX_A_CHOICE (45u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_H1_CHOICE (50u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_H2_CHOICE (51u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_KTR0_1_CHOICE (52u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_KTR0_2_CHOICE (53u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_KC0_1_CHOICE (54u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_KC0_2_CHOICE (55u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_KPLUS_CHOICE (56u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_MU_CHOICE (57u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_ADAPT_M1_CHOICE (58u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_ADAPT_M2_CHOICE (59u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA0_CHOICE (60u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA1_CHOICE (61u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_ALPHA_CHOICE (62u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_LAMBDA_CHOICE (63u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_CHOICE (64u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_S_CHOICE (65u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_RATIO_TAU_CHOICE (66u)
+#define PROTO_MSGS_PARAM_PARAM_ID_ASMC_YIELD_CHOICE (67u)
+#define PROTO_MSGS_PARAM_PARAM_ID_IMP_R_CHOICE (68u)
+#define PROTO_MSGS_PARAM_PARAM_ID_IMP_B_CHOICE (69u)
+#define PROTO_MSGS_PARAM_PARAM_ID_IMP_C_CHOICE (70u)
+#define PROTO_MSGS_PARAM_PARAM_ID_IMP_KR_CHOICE (71u)
+#define PROTO_MSGS_PARAM_PARAM_ID_IMP_KY_CHOICE (72u)
+#define PROTO_MSGS_PARAM_PARAM_ID_IMP_ENABLE_CHOICE (73u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_KP1_CHOICE (80u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_KP2_CHOICE (81u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_KI1_CHOICE (82u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_KI2_CHOICE (83u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_KD1_CHOICE (84u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_KD2_CHOICE (85u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_EPS_HAT1_CHOICE (86u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_EPS_HAT2_CHOICE (87u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_DEPS_MAX1_CHOICE (88u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_DEPS_MAX2_CHOICE (89u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_DELTA1_CHOICE (90u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_DELTA2_CHOICE (91u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_S_SCALE1_CHOICE (92u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_S_SCALE2_CHOICE (93u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_DS_SCALE1_CHOICE (94u)
+#define PROTO_MSGS_PARAM_PARAM_ID_FSMC_DS_SCALE2_CHOICE (95u)
+#define PROTO_MSGS_PARAM_PARAM_ID_MODEL_M1_CHOICE (100u)
+#define PROTO_MSGS_PARAM_PARAM_ID_MODEL_M2_CHOICE (101u)
+#define PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_A_CHOICE (102u)
+#define PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_B_CHOICE (103u)
+#define PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_B_CHOICE (104u)
+#define PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_C_CHOICE (105u)
+#define PROTO_MSGS_PARAM_PARAM_ID_DIFF_MODE_CHOICE (110u)
+#define PROTO_MSGS_PARAM_PARAM_ID_STA_L_CHOICE (111u)
+#define PROTO_MSGS_PARAM_PARAM_ID_EST_KO_CHOICE (120u)
+#define PROTO_MSGS_PARAM_PARAM_ID_EST_SOURCE_CHOICE (121u)
 
 #define PROTO_MSGS_COMMAND_STATE_IDLE_CHOICE (0u)
 #define PROTO_MSGS_COMMAND_STATE_RUN_CHOICE (1u)
@@ -148,6 +211,8 @@ extern "C" {
 #define PROTO_MSGS_CLOCK_NAME "CLOCK"
 #define PROTO_MSGS_TELEM_REF_NAME "TELEM_REF"
 #define PROTO_MSGS_TELEM_CTRL_NAME "TELEM_CTRL"
+#define PROTO_MSGS_TELEM_GAIN_NAME "TELEM_GAIN"
+#define PROTO_MSGS_TELEM_IMP_NAME "TELEM_IMP"
 
 /* Signal Names. */
 #define PROTO_MSGS_HELLO_PROTOCOL_VERSION_NAME "protocol_version"
@@ -167,6 +232,7 @@ extern "C" {
 #define PROTO_MSGS_CONFIG_N_WAYPOINTS_NAME "n_waypoints"
 #define PROTO_MSGS_CONFIG_N_PARAMS_NAME "n_params"
 #define PROTO_MSGS_CONFIG_START_NAME "start"
+#define PROTO_MSGS_CONFIG_TELEMETRY_LEVEL_NAME "telemetry_level"
 #define PROTO_MSGS_CONFIG_ACK_RESULT_NAME "result"
 #define PROTO_MSGS_CONFIG_ACK_CONTROLLER_NAME "controller"
 #define PROTO_MSGS_CONFIG_ACK_CONTROL_PERIOD_TICKS_NAME "control_period_ticks"
@@ -201,6 +267,15 @@ extern "C" {
 #define PROTO_MSGS_TELEM_CTRL_TAU2_NAME "tau2"
 #define PROTO_MSGS_TELEM_CTRL_S1_NAME "s1"
 #define PROTO_MSGS_TELEM_CTRL_S2_NAME "s2"
+#define PROTO_MSGS_TELEM_GAIN_K_A1_NAME "k_a1"
+#define PROTO_MSGS_TELEM_GAIN_K_A2_NAME "k_a2"
+#define PROTO_MSGS_TELEM_GAIN_K_B1_NAME "k_b1"
+#define PROTO_MSGS_TELEM_GAIN_K_B2_NAME "k_b2"
+#define PROTO_MSGS_TELEM_IMP_W_NAME "w"
+#define PROTO_MSGS_TELEM_IMP_F_HAT1_NAME "f_hat1"
+#define PROTO_MSGS_TELEM_IMP_F_HAT2_NAME "f_hat2"
+#define PROTO_MSGS_TELEM_IMP_DDELTA_SRC_NAME "ddelta_src"
+#define PROTO_MSGS_TELEM_IMP_SPARE_NAME "spare"
 
 /**
  * Signals in message HELLO.
@@ -346,6 +421,15 @@ struct proto_msgs_config_t {
      * Offset: 0
      */
     uint8_t start;
+
+    /**
+     * 0: TELEM_REF, TELEM_CTRL; 1: also TELEM_GAIN, TELEM_IMP.
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t telemetry_level;
 };
 
 /**
@@ -666,6 +750,89 @@ struct proto_msgs_telem_ctrl_t {
      * Offset: 0
      */
     int16_t s2;
+};
+
+/**
+ * Signals in message TELEM_GAIN.
+ *
+ * Firmware to rig, each control step at telemetry level 1: adaptive or switching gains (ASMC: K_tr, K_c; FSMC: epsilon, delta epsilon).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct proto_msgs_telem_gain_t {
+    /**
+     * Range: 0..65535 (0..65.535 -)
+     * Scale: 0.001
+     * Offset: 0
+     */
+    uint16_t k_a1;
+
+    /**
+     * Range: 0..65535 (0..65.535 -)
+     * Scale: 0.001
+     * Offset: 0
+     */
+    uint16_t k_a2;
+
+    /**
+     * Range: 0..65535 (0..65.535 -)
+     * Scale: 0.001
+     * Offset: 0
+     */
+    uint16_t k_b1;
+
+    /**
+     * Range: 0..65535 (0..65.535 -)
+     * Scale: 0.001
+     * Offset: 0
+     */
+    uint16_t k_b2;
+};
+
+/**
+ * Signals in message TELEM_IMP.
+ *
+ * Firmware to rig, each control step at telemetry level 1: weighting w (seed-1 eq. 6) and the estimated interaction torque f_hat.
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct proto_msgs_telem_imp_t {
+    /**
+     * Range: 0..65535 (0..1.3107 -)
+     * Scale: 2e-05
+     * Offset: 0
+     */
+    uint16_t w;
+
+    /**
+     * Range: -32768..32767 (-0.32768..0.32767 N.m)
+     * Scale: 1e-05
+     * Offset: 0
+     */
+    int16_t f_hat1;
+
+    /**
+     * Range: -32768..32767 (-0.32768..0.32767 N.m)
+     * Scale: 1e-05
+     * Offset: 0
+     */
+    int16_t f_hat2;
+
+    /**
+     * 0: filtered finite difference, 1: super-twisting differentiator.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t ddelta_src;
+
+    /**
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t spare;
 };
 
 /**
@@ -1458,6 +1625,46 @@ bool proto_msgs_config_start_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool proto_msgs_config_start_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t proto_msgs_config_telemetry_level_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_config_telemetry_level_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_config_telemetry_level_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_config_telemetry_level_is_in_phys_range(float value);
 
 /**
  * Pack message CONFIG_ACK.
@@ -3114,6 +3321,440 @@ bool proto_msgs_telem_ctrl_s2_is_in_range(int16_t value);
  * @return true if in range, false otherwise.
  */
 bool proto_msgs_telem_ctrl_s2_is_in_phys_range(float value);
+
+/**
+ * Pack message TELEM_GAIN.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int proto_msgs_telem_gain_pack(
+    uint8_t *dst_p,
+    const struct proto_msgs_telem_gain_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message TELEM_GAIN.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int proto_msgs_telem_gain_unpack(
+    struct proto_msgs_telem_gain_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from TELEM_GAIN.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int proto_msgs_telem_gain_init(struct proto_msgs_telem_gain_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t proto_msgs_telem_gain_k_a1_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_gain_k_a1_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_a1_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_a1_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t proto_msgs_telem_gain_k_a2_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_gain_k_a2_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_a2_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_a2_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t proto_msgs_telem_gain_k_b1_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_gain_k_b1_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_b1_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_b1_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t proto_msgs_telem_gain_k_b2_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_gain_k_b2_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_b2_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_gain_k_b2_is_in_phys_range(float value);
+
+/**
+ * Pack message TELEM_IMP.
+ *
+ * @param[out] dst_p Buffer to pack the message into.
+ * @param[in] src_p Data to pack.
+ * @param[in] size Size of dst_p.
+ *
+ * @return Size of packed data, or negative error code.
+ */
+int proto_msgs_telem_imp_pack(
+    uint8_t *dst_p,
+    const struct proto_msgs_telem_imp_t *src_p,
+    size_t size);
+
+/**
+ * Unpack message TELEM_IMP.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int proto_msgs_telem_imp_unpack(
+    struct proto_msgs_telem_imp_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from TELEM_IMP.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int proto_msgs_telem_imp_init(struct proto_msgs_telem_imp_t *msg_p);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint16_t proto_msgs_telem_imp_w_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_imp_w_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_w_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_w_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+int16_t proto_msgs_telem_imp_f_hat1_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_imp_f_hat1_decode(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_f_hat1_is_in_range(int16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_f_hat1_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+int16_t proto_msgs_telem_imp_f_hat2_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_imp_f_hat2_decode(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_f_hat2_is_in_range(int16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_f_hat2_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t proto_msgs_telem_imp_ddelta_src_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_imp_ddelta_src_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_ddelta_src_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_ddelta_src_is_in_phys_range(float value);
+
+/**
+ * Encode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to encode.
+ *
+ * @return Encoded signal.
+ */
+uint8_t proto_msgs_telem_imp_spare_encode(float value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+float proto_msgs_telem_imp_spare_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_spare_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool proto_msgs_telem_imp_spare_is_in_phys_range(float value);
 
 
 #ifdef __cplusplus

@@ -1,0 +1,27 @@
+/*
+ * Generalized-momentum observer (De Luca; Haddadin) per joint, with the
+ * diagonal nominal inertia of model.h:
+ *   r = K_O (M dq - p0 - int(tau_m + g(q) + r) dt),   dr/dt = K_O (tau_ext - r)
+ * tau_m is the motor torque at the joint, from the measured current
+ * (Kt_out I) or from the command. r is the firmware's f_hat, the
+ * interaction torque the impedance weighting (seed-1 eq. 5-6) reacts to;
+ * unmodelled friction shows up in it and the weighting's radius R must
+ * sit above it.
+ */
+#ifndef EST_MOMENTUM_H
+#define EST_MOMENTUM_H
+
+#include "model.h"
+
+typedef struct {
+    float integral[2];
+    float p0[2];
+    float r[2];
+    int init;
+} est_momentum_t;
+
+void est_momentum_reset(est_momentum_t *e);
+void est_momentum_step(est_momentum_t *e, const model_t *md, float k_o, const float q[2],
+                       const float dq[2], const float tau_m[2], float dt);
+
+#endif /* EST_MOMENTUM_H */

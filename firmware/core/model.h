@@ -1,0 +1,27 @@
+/*
+ * The firmware's nominal model of its device: diagonal inertia, gravity
+ * of the gimbal and head, joint friction. Used by the model-based
+ * controllers (seed-1 eq. 19, seed-2 eq. 11) and the momentum observer.
+ *
+ *   M(q)  ~ diag(m[0], m[1])                       (kg.m^2, constant)
+ *   g1(q) = sin(q1) (g1a + g1b cos(q2))            gravity torque on q1 (N.m)
+ *   g2(q) = g1b cos(q1) sin(q2)                    gravity torque on q2
+ *   F(dq) = b dq + tau_c sign(dq)                  friction (seed-2 eq. 3)
+ *
+ * Gravity torques are what gravity applies (they push a tilted head further).
+ */
+#ifndef MODEL_H
+#define MODEL_H
+
+typedef struct {
+    float m[2];
+    float g1a;
+    float g1b;
+    float fric_b[2];
+    float fric_c[2];
+} model_t;
+
+void model_gravity(const model_t *md, const float q[2], float g[2]);
+float model_friction(const model_t *md, int j, float dq);
+
+#endif /* MODEL_H */

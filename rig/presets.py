@@ -1,0 +1,84 @@
+"""Named controller presets: gains tuned for this plant, and the papers' values.
+
+Each preset is a set of firmware PARAMs (names from the catalogue's
+PARAM.param_id table). The papers' gains are in the papers' unstated units
+and are kept for reference (`preset = "paper"`); on this plant, whose
+motors give 0.29 N.m, most of them saturate the actuators (docs/tracking.md,
+docs/reproduction.md). The tuned values are what `rig reproduce` reports.
+"""
+
+from __future__ import annotations
+
+CONTROLLERS = ("PID", "SMC", "ASMC", "FSMC")
+#: controllers whose gains and weighting travel in TELEM_GAIN / TELEM_IMP
+TELEMETRY_LEVEL = {"PID": 0, "SMC": 0, "ASMC": 1, "FSMC": 1}
+
+
+def _pair(prefix: str, v1: float, v2: float, sep: str = "") -> dict[str, float]:
+    return {f"{prefix}{sep}1": v1, f"{prefix}{sep}2": v2}
+
+
+PRESETS: dict[str, dict[str, dict[str, float]]] = {
+    "PID": {
+        # seed-1 eq. 49-50, tuned here (N.m/rad, N.m/(rad.s), N.m.s/rad): docs/tracking.md
+        "tuned": {**_pair("KP", 4.0, 4.0), **_pair("KI", 20.0, 20.0), **_pair("KD", 0.08, 0.08)},
+        # seed-1 Section 5: Kp = 50, Kd = 2, Ki = 0.5
+        "paper": {**_pair("KP", 50.0, 50.0), **_pair("KI", 0.5, 0.5), **_pair("KD", 2.0, 2.0)},
+        # seed-2 eq. 21 comparison: P = 8.5, I = 3.8, D = 1.2
+        "seed2": {**_pair("KP", 8.5, 8.5), **_pair("KI", 3.8, 3.8), **_pair("KD", 1.2, 1.2)},
+    },
+    "SMC": {
+        # seed-1 eq. 51-52: tau = -K sign(delta + H delta_dot)
+        "tuned": {**_pair("SMC_K", 0.12, 0.12), **_pair("SMC_H", 0.03, 0.03)},
+        "paper": {**_pair("SMC_K", 40.0, 40.0), **_pair("SMC_H", 0.01, 0.01)},
+    },
+    "ASMC": {
+        # seed-1 eq. 19-24, gains in rad/s; IMP_* are eq. 5-7 with f in N.m
+        "tuned": {
+            **_pair("ASMC_H", 0.05, 0.05), **_pair("ASMC_KTR0_", 1.5, 1.5), **_pair("ASMC_KC0_", 1.0, 1.0),
+            "ASMC_KPLUS": 6.0, "ASMC_MU": 0.3, **_pair("ASMC_ADAPT_M", 10.0, 10.0),
+            "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 4.2, "ASMC_ALPHA": 0.5, "ASMC_LAMBDA": 0.2,
+            "ASMC_EPS": 0.05, "ASMC_EPS_S": 0.005, "ASMC_RATIO_TAU": 0.05,
+            "IMP_R": 0.1, "IMP_B": 3.0, "IMP_C": 1500.0, "IMP_KR": 2.0, "IMP_KY": 5.0,
+        },
+        # seed-1 eq. 53 (simulation): K_tr(0) = diag(50, 55), K_c(0) = diag(20, 25), M = diag(45, 20),
+        # eps = 0.05, lambda = 0.2, gamma0 = 2.5, gamma1 = 4.2; Fig. 2: R = 2.2, b = 3, c = 2
+        "paper": {
+            **_pair("ASMC_KTR0_", 50.0, 55.0), **_pair("ASMC_KC0_", 20.0, 25.0),
+            **_pair("ASMC_ADAPT_M", 45.0, 20.0), "ASMC_EPS": 0.05, "ASMC_LAMBDA": 0.2,
+            "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 4.2, "IMP_R": 2.2, "IMP_B": 3.0, "IMP_C": 2.0,
+        },
+        # seed-1 eq. 54 (experiment, 0.01 s)
+        "paper_experiment": {
+            **_pair("ASMC_KTR0_", 15.0, 25.0), **_pair("ASMC_KC0_", 12.0, 9.0),
+            **_pair("ASMC_ADAPT_M", 12.0, 12.0), "ASMC_EPS": 0.05, "ASMC_LAMBDA": 0.2,
+            "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 2.2, "IMP_R": 2.2, "IMP_B": 3.0, "IMP_C": 2.0,
+        },
+    },
+    "FSMC": {
+        # seed-2 eq. 6-20: kp = 4.2, ki = 2.4, kd = 0.8, eps_hat = 3 (the paper's surface gains)
+        "tuned": {
+            **_pair("FSMC_KP", 4.2, 4.2), **_pair("FSMC_KI", 2.4, 2.4), **_pair("FSMC_KD", 0.8, 0.8),
+            **_pair("FSMC_EPS_HAT", 3.0, 3.0), **_pair("FSMC_DEPS_MAX", 3.0, 3.0),
+            **_pair("FSMC_DELTA", 0.02, 0.02), **_pair("FSMC_S_SCALE", 0.05, 0.05),
+            **_pair("FSMC_DS_SCALE", 0.5, 0.5),
+        },
+        "paper": {
+            **_pair("FSMC_KP", 4.2, 4.2), **_pair("FSMC_KI", 2.4, 2.4), **_pair("FSMC_KD", 0.8, 0.8),
+            **_pair("FSMC_EPS_HAT", 3.0, 3.0),
+        },
+    },
+}
+
+
+def preset_params(controller: str, preset: str) -> dict[str, float]:
+    """The PARAMs of a named preset; KeyError names what exists."""
+    try:
+        table = PRESETS[controller]
+    except KeyError:
+        raise KeyError(f"unknown controller {controller!r}; known: {', '.join(PRESETS)}") from None
+    try:
+        return dict(table[preset])
+    except KeyError:
+        raise KeyError(f"controller {controller} has no preset {preset!r}; "
+                       f"known: {', '.join(table)}") from None
