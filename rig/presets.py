@@ -21,7 +21,8 @@ def _pair(prefix: str, v1: float, v2: float, sep: str = "") -> dict[str, float]:
 PRESETS: dict[str, dict[str, dict[str, float]]] = {
     "PID": {
         # seed-1 eq. 49-50, tuned here (N.m/rad, N.m/(rad.s), N.m.s/rad): docs/tracking.md
-        "tuned": {**_pair("KP", 4.0, 4.0), **_pair("KI", 20.0, 20.0), **_pair("KD", 0.08, 0.08)},
+        "tuned": {**_pair("KP", 4.0, 4.0), **_pair("KI", 20.0, 20.0), **_pair("KD", 0.08, 0.08),
+                  "SPEED_FILTER_HZ": 25.0},
         # seed-1 Section 5: Kp = 50, Kd = 2, Ki = 0.5
         "paper": {**_pair("KP", 50.0, 50.0), **_pair("KI", 0.5, 0.5), **_pair("KD", 2.0, 2.0)},
         # seed-2 eq. 21 comparison: P = 8.5, I = 3.8, D = 1.2
@@ -35,12 +36,16 @@ PRESETS: dict[str, dict[str, dict[str, float]]] = {
     "ASMC": {
         # seed-1 eq. 19-24, gains in rad/s; IMP_* are eq. 5-7 with f in N.m
         "tuned": {
-            **_pair("ASMC_H", 0.05, 0.05), **_pair("ASMC_KTR0_", 1.5, 1.5), **_pair("ASMC_KC0_", 1.0, 1.0),
-            "ASMC_KPLUS": 6.0, "ASMC_MU": 0.3, **_pair("ASMC_ADAPT_M", 10.0, 10.0),
+            **_pair("ASMC_H", 0.02, 0.02), **_pair("ASMC_KTR0_", 4.0, 4.0), **_pair("ASMC_KC0_", 4.0, 4.0),
+            "ASMC_KPLUS": 10.0, "ASMC_MU": 2.5, **_pair("ASMC_ADAPT_M", 10.0, 10.0),
             "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 4.2, "ASMC_ALPHA": 0.5, "ASMC_LAMBDA": 0.2,
             "ASMC_EPS": 0.05, "ASMC_EPS_S": 0.005, "ASMC_RATIO_TAU": 0.05,
             "IMP_R": 0.1, "IMP_B": 3.0, "IMP_C": 1500.0, "IMP_KR": 2.0, "IMP_KY": 5.0,
+            "SPEED_FILTER_HZ": 10.0,
         },
+        # at the paper board's 10 ms period the 1 ms boundary layer is unstable
+        # (K dt / eps_s = 8): a wider layer and a longer surface
+        "tuned_10ms": {},
         # seed-1 eq. 53 (simulation): K_tr(0) = diag(50, 55), K_c(0) = diag(20, 25), M = diag(45, 20),
         # eps = 0.05, lambda = 0.2, gamma0 = 2.5, gamma1 = 4.2; Fig. 2: R = 2.2, b = 3, c = 2
         "paper": {
@@ -57,11 +62,13 @@ PRESETS: dict[str, dict[str, dict[str, float]]] = {
     },
     "FSMC": {
         # seed-2 eq. 6-20: kp = 4.2, ki = 2.4, kd = 0.8, eps_hat = 3 (the paper's surface gains)
+        # the paper's surface gains leave eps M / Kd = 8 mN.m of switching torque here:
+        # scaled up so that the hitting term can hold gravity and friction
         "tuned": {
-            **_pair("FSMC_KP", 4.2, 4.2), **_pair("FSMC_KI", 2.4, 2.4), **_pair("FSMC_KD", 0.8, 0.8),
-            **_pair("FSMC_EPS_HAT", 3.0, 3.0), **_pair("FSMC_DEPS_MAX", 3.0, 3.0),
+            **_pair("FSMC_KP", 20.0, 20.0), **_pair("FSMC_KI", 20.0, 20.0), **_pair("FSMC_KD", 1.0, 1.0),
+            **_pair("FSMC_EPS_HAT", 20.0, 20.0), **_pair("FSMC_DEPS_MAX", 20.0, 20.0),
             **_pair("FSMC_DELTA", 0.02, 0.02), **_pair("FSMC_S_SCALE", 0.05, 0.05),
-            **_pair("FSMC_DS_SCALE", 0.5, 0.5),
+            **_pair("FSMC_DS_SCALE", 1.0, 1.0), "SPEED_FILTER_HZ": 10.0,
         },
         "paper": {
             **_pair("FSMC_KP", 4.2, 4.2), **_pair("FSMC_KI", 2.4, 2.4), **_pair("FSMC_KD", 0.8, 0.8),
@@ -82,3 +89,5 @@ def preset_params(controller: str, preset: str) -> dict[str, float]:
     except KeyError:
         raise KeyError(f"controller {controller} has no preset {preset!r}; "
                        f"known: {', '.join(table)}") from None
+
+PRESETS["ASMC"]["tuned_10ms"] = {**PRESETS["ASMC"]["tuned"], **_pair("ASMC_H", 0.03, 0.03), "ASMC_EPS_S": 0.02}

@@ -29,15 +29,19 @@ class ControllerConfig:
     preset: str = "tuned"
     #: firmware PARAMs over the preset, by catalogue name
     params: dict[str, float] = field(default_factory=dict)
-    speed_filter_hz: float = 25.0
+    #: None: the preset's SPEED_FILTER_HZ, else 25 Hz
+    speed_filter_hz: float | None = None
     backemf_comp: bool = True
     differentiator: str = "fd"  # "fd" filtered finite difference, "sta" super-twisting
 
     def firmware_params(self) -> dict[str, float]:
-        out = preset_params(self.name, self.preset)
-        out.update(self.params)
-        out.update(SPEED_FILTER_HZ=self.speed_filter_hz, BACKEMF_COMP=1.0 if self.backemf_comp else 0.0,
+        out = {"SPEED_FILTER_HZ": 25.0}
+        out.update(preset_params(self.name, self.preset))
+        if self.speed_filter_hz is not None:
+            out["SPEED_FILTER_HZ"] = self.speed_filter_hz
+        out.update(BACKEMF_COMP=1.0 if self.backemf_comp else 0.0,
                    DIFF_MODE=1.0 if self.differentiator == "sta" else 0.0)
+        out.update(self.params)
         return out
 
 
@@ -220,7 +224,8 @@ def load_scenario(path: str | Path) -> Scenario:
         overrides[key] = float(v)
     ctl = ControllerConfig(
         name=cname, preset=preset, params=overrides,
-        speed_filter_hz=c.number("speed_filter_hz", 25.0, lo=0.0, lo_open=True, hi=rate / 2),
+        speed_filter_hz=(c.number("speed_filter_hz", None, lo=0.0, lo_open=True, hi=rate / 2)
+                         if "speed_filter_hz" in c.table else None),
         backemf_comp=c.boolean("backemf_comp", True),
         differentiator=c.string("differentiator", "fd", ("fd", "sta")),
     )

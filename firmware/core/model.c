@@ -10,6 +10,8 @@ void model_gravity(const model_t *md, const float q[2], float g[2])
 
 float model_friction(const model_t *md, int j, float dq)
 {
-    const float sgn = dq > 0.0f ? 1.0f : (dq < 0.0f ? -1.0f : 0.0f);
+    /* sign(dq) regularised as dq / (|dq| + v_s): a noisy speed estimate near
+     * rest must not flip the full Coulomb torque every step */
+    const float sgn = dq / (fabsf(dq) + MODEL_FRICTION_VS);
     return md->fric_b[j] * dq + md->fric_c[j] * sgn;
 }

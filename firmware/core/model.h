@@ -6,12 +6,14 @@
  *   M(q)  ~ diag(m[0], m[1])                       (kg.m^2, constant)
  *   g1(q) = sin(q1) (g1a + g1b cos(q2))            gravity torque on q1 (N.m)
  *   g2(q) = g1b cos(q1) sin(q2)                    gravity torque on q2
- *   F(dq) = b dq + tau_c sign(dq)                  friction (seed-2 eq. 3)
+ *   F(dq) = b dq + tau_c dq / (|dq| + v_s)         friction (seed-2 eq. 3), sign regularised
  *
  * Gravity torques are what gravity applies (they push a tilted head further).
  */
 #ifndef MODEL_H
 #define MODEL_H
+
+#define MODEL_FRICTION_VS 0.05f /* rad/s */
 
 typedef struct {
     float m[2];
