@@ -25,7 +25,7 @@ from rig.processes import FirmwareProcess, describe_exit, resolve_firmware
 from rig.recorder import Recorder, read_log
 from rig.scenario import Scenario
 from rig.trajectory import SigmoidTrajectory
-from sim import Plant, SpringPhantom
+from sim import PatientPush, Plant, SpringPhantom
 from sim.fixtures import Fixture
 from sim.urdf import nominal_model
 from virtual_device import Profile, VirtualDevice, load_profile
@@ -80,6 +80,14 @@ def build_fixtures(sc: Scenario, profile: Profile) -> list[Fixture]:
                 rest_length=fx.params.get("rest_length", profile.number("phantom.rest_length", min_value=0)),
                 anchor=fx.params.get("anchor", profile.vector("phantom.anchor", 3)),
                 local_point=fx.params.get("attachment", profile.vector("phantom.attachment", 3)),
+            ))
+        elif fx.type == "patient_push":
+            centre = (profile.number("geometry.head_com_height")
+                      - profile.number("geometry.q2_axis_height"))
+            out.append(PatientPush(
+                stiffness=fx.params["stiffness"], start=fx.params["start"], rise=fx.params["rise"],
+                hold=fx.params["hold"], fall=fx.params["fall"],
+                local_point=fx.params.get("attachment", (0.0, 0.0, centre)),
             ))
     return out
 

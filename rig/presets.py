@@ -90,4 +90,5 @@ def preset_params(controller: str, preset: str) -> dict[str, float]:
         raise KeyError(f"controller {controller} has no preset {preset!r}; "
                        f"known: {', '.join(table)}") from None
 
-PRESETS["ASMC"]["tuned_10ms"] = {**PRESETS["ASMC"]["tuned"], **_pair("ASMC_H", 0.03, 0.03), "ASMC_EPS_S": 0.02}
+PRESETS["ASMC"]["tuned_10ms"] = {**PRESETS["ASMC"]["tuned"], **_pair("ASMC_H", 0.03, 0.03),
+                                 "ASMC_EPS_S": 0.02}

@@ -163,7 +163,12 @@ def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
     return ""
 
 
-FIXTURE_TYPES = {"spring_phantom": ("stiffness", "rest_length", "anchor", "attachment")}
+FIXTURE_TYPES = {
+    "spring_phantom": ("stiffness", "rest_length", "anchor", "attachment"),
+    # seed-1 Fig. 8-9 pushes: required keys below, attachment defaults to the head's centre
+    "patient_push": ("stiffness", "start", "rise", "hold", "fall", "attachment"),
+}
+FIXTURE_REQUIRED = {"patient_push": ("stiffness", "start", "rise", "hold", "fall")}
 SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "initial", "pass")
 
 
@@ -272,6 +277,9 @@ def load_scenario(path: str | Path) -> Scenario:
                     r.used.add(key)
             elif key in fx:
                 params[key] = r.number(key, None, lo=0.0)
+            elif key in FIXTURE_REQUIRED.get(kind, ()):
+                raise ScenarioError(f"{p}: fixtures[{i}].{key}: missing; a {kind} needs "
+                                    f"{', '.join(FIXTURE_REQUIRED[kind])}")
             else:
                 r.used.add(key)
         r.done()

@@ -1,0 +1,105 @@
+"""ctypes view of the firmware core (firmware/build/host/libfwcore.so) for back-to-back tests.
+
+The structures mirror the C headers field for field (floats and ints only,
+so no padding questions); a size check against the C sizeof guards them.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+from rig.processes import build_firmware
+
+F2 = ctypes.c_float * 2
+
+
+class CtlIn(ctypes.Structure):
+    _fields_ = [("q", F2), ("dq", F2), ("qd", F2), ("dqd", F2), ("ddqd", F2), ("ddelta", F2),
+                ("f_hat", F2), ("w", ctypes.c_float), ("dt", ctypes.c_float)]
+
+
+class CtlOut(ctypes.Structure):
+    _fields_ = [("tau", F2), ("s", F2), ("k_a", F2), ("k_b", F2)]
+
+
+class Model(ctypes.Structure):
+    _fields_ = [("m", F2), ("g1a", ctypes.c_float), ("g1b", ctypes.c_float), ("fric_b", F2),
+                ("fric_c", F2)]
+
+
+class SmcParams(ctypes.Structure):
+    _fields_ = [("k", F2), ("h", F2)]
+
+
+class AsmcParams(ctypes.Structure):
+    _fields_ = [("h", F2), ("ktr0", F2), ("kc0", F2), ("k_plus", ctypes.c_float), ("mu", ctypes.c_float),
+                ("adapt_m", F2), ("gamma0", ctypes.c_float), ("gamma1", ctypes.c_float),
+                ("alpha", ctypes.c_float), ("lam", ctypes.c_float), ("eps", ctypes.c_float),
+                ("eps_s", ctypes.c_float), ("ratio_tau", ctypes.c_float), ("yield_", ctypes.c_int)]
+
+
+class AsmcState(ctypes.Structure):
+    _fields_ = [("ktr", F2), ("kc", F2), ("rho", F2), ("init", ctypes.c_int)]
+
+
+class FsmcParams(ctypes.Structure):
+    _fields_ = [("kp", F2), ("ki", F2), ("kd", F2), ("eps_hat", F2), ("deps_max", F2), ("delta", F2),
+                ("s_scale", F2), ("ds_scale", F2)]
+
+
+class FsmcState(ctypes.Structure):
+    _fields_ = [("integral", F2), ("s_prev", F2), ("init", ctypes.c_int)]
+
+
+class PidGains(ctypes.Structure):
+    _fields_ = [("kp", F2), ("ki", F2), ("kd", F2)]
+
+
+class PidState(ctypes.Structure):
+    _fields_ = [("integral", F2)]
+
+
+class Sta(ctypes.Structure):
+    _fields_ = [("z0", ctypes.c_float), ("z1", ctypes.c_float), ("init", ctypes.c_int)]
+
+
+class ImpParams(ctypes.Structure):
+    _fields_ = [("r", ctypes.c_float), ("b", ctypes.c_float), ("c", ctypes.c_float),
+                ("k_r", ctypes.c_float), ("k_y", ctypes.c_float), ("yield_", ctypes.c_int),
+                ("enable", ctypes.c_int)]
+
+
+class ImpState(ctypes.Structure):
+    _fields_ = [("qd", F2), ("dqd", F2), ("ddqd", F2), ("init", ctypes.c_int)]
+
+
+class Momentum(ctypes.Structure):
+    _fields_ = [("integral", F2), ("p0", F2), ("r", F2), ("init", ctypes.c_int)]
+
+
+def load() -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(Path(build_firmware("host")).parent / "libfwcore.so"))
+    ptr = ctypes.POINTER
+    sig = {
+        "ctl_smc_step": (None, [ptr(SmcParams), ptr(CtlIn), ptr(CtlOut)]),
+        "ctl_asmc_step": (None, [ptr(AsmcParams), ptr(Model), ptr(AsmcState), ptr(CtlIn), ptr(CtlOut)]),
+        "ctl_fsmc_step": (None, [ptr(FsmcParams), ptr(Model), ptr(FsmcState), ptr(CtlIn), ptr(CtlOut)]),
+        "ctl_pid_step": (None, [ptr(PidGains), ptr(PidState), F2, F2, ctypes.c_float, ctypes.c_float, F2]),
+        "sta_step": (ctypes.c_float, [ptr(Sta), ctypes.c_float, ctypes.c_float, ctypes.c_float]),
+        "imp_weight": (ctypes.c_float, [ptr(ImpParams), F2]),
+        "imp_shape": (None, [ptr(ImpParams), ptr(ImpState), ctypes.c_float, F2, F2, F2, F2, F2,
+                             ctypes.c_float]),
+        "est_momentum_step": (None, [ptr(Momentum), ptr(Model), ctypes.c_float, F2, F2, F2, ctypes.c_float]),
+        "fuzzy_deps": (ctypes.c_float, [ctypes.c_float, ctypes.c_float]),
+        "model_gravity": (None, [ptr(Model), F2, F2]),
+    }
+    for name, (res, args) in sig.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+    return lib
+
+
+def f2(a: list[float] | tuple[float, float]) -> ctypes.Array[ctypes.c_float]:
+    return F2(float(a[0]), float(a[1]))

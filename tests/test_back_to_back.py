@@ -1,0 +1,215 @@
+"""Every controller twice: the C core (libfwcore.so) and the Python reference
+(rig/reference), on the same recorded input sequence, compared step by step.
+
+Inputs: a closed-loop run of `patient_push_fast` (ASMC, a fast push that
+drives w from 1 to 0 and back) recorded by the rig; the C works in float32,
+the reference in float64. Tolerances: 1e-4 N.m + 1e-3 relative on torques,
+1e-5 on sliding variables; a sign-switching output is compared only where
+its switching variable is clear of zero by more than the float32 rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rig import Run, load_scenario, read_log
+from rig.presets import preset_params
+from rig.reference import fuzzy as rfz
+from rig.reference.common import CtlIn, Model, MomentumObserver, Pid, Shaper, SuperTwisting, weight
+from rig.reference.sliding import Asmc, AsmcParams, smc_step
+from sim.urdf import nominal_model
+from tests import fwcore
+from virtual_device import load_profile
+
+TAU_ABS, TAU_REL = 1e-4, 1e-3
+
+
+@pytest.fixture(scope="module")
+def lib():  # type: ignore[no-untyped-def]
+    return fwcore.load()
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory: pytest.TempPathFactory) -> list[CtlIn]:
+    sc = load_scenario("patient_push_fast")
+    sc.duration = 6.0
+    res = Run(sc, tmp_path_factory.mktemp("b2b"), firmware="native").execute()
+    assert res.error is None
+    t = read_log(res.log).ticks
+    dt = 1e-3
+    qd = t["q_d"]
+    dqd = np.gradient(qd, dt, axis=0)
+    ddqd = np.gradient(dqd, dt, axis=0)
+    seq = []
+    for k in range(1, len(t)):
+        seq.append(CtlIn(q=list(t["q"][k]), dq=list(t["dq"][k]), qd=list(qd[k]), dqd=list(dqd[k]),
+                         ddqd=list(ddqd[k]), ddelta=list(t["dq"][k] - dqd[k]), f_hat=list(t["f_hat"][k]),
+                         w=float(t["w"][k]), dt=dt))
+    assert min(x.w for x in seq) < 0.05 < 0.95 < max(x.w for x in seq)  # both modes are exercised
+    return seq
+
+
+def c_in(x: CtlIn) -> fwcore.CtlIn:
+    return fwcore.CtlIn(fwcore.f2(x.q), fwcore.f2(x.dq), fwcore.f2(x.qd), fwcore.f2(x.dqd),
+                        fwcore.f2(x.ddqd), fwcore.f2(x.ddelta), fwcore.f2(x.f_hat), x.w, x.dt)
+
+
+def model() -> tuple[Model, fwcore.Model]:
+    nm = nominal_model(load_profile())
+    py = Model(m=(nm["MODEL_M1"], nm["MODEL_M2"]), g1a=nm["MODEL_G1_A"], g1b=nm["MODEL_G1_B"],
+               fric_b=(0.0, 0.0), fric_c=(nm["MODEL_FRIC_C"],) * 2)
+    c = fwcore.Model(fwcore.f2(py.m), py.g1a, py.g1b, fwcore.f2(py.fric_b), fwcore.f2(py.fric_c))
+    return py, c
+
+
+def close(a: float, b: float, abs_tol: float = TAU_ABS, rel: float = TAU_REL) -> bool:
+    return abs(a - b) <= abs_tol + rel * abs(b)
+
+
+def test_smc(lib, inputs: list[CtlIn]) -> None:  # type: ignore[no-untyped-def]
+    p = preset_params("SMC", "tuned")
+    k, h = (p["SMC_K1"], p["SMC_K2"]), (p["SMC_H1"], p["SMC_H2"])
+    cp = fwcore.SmcParams(fwcore.f2(k), fwcore.f2(h))
+    compared = 0
+    for x in inputs:
+        out = fwcore.CtlOut()
+        lib.ctl_smc_step(cp, c_in(x), out)
+        ref = smc_step(k, h, x)
+        for j in range(2):
+            assert abs(out.s[j] - ref.s[j]) < 1e-5
+            if abs(ref.s[j]) > 1e-5:
+                assert out.tau[j] == pytest.approx(ref.tau[j], abs=1e-6)
+                compared += 1
+    assert compared > len(inputs)
+
+
+def test_pid(lib, inputs: list[CtlIn]) -> None:  # type: ignore[no-untyped-def]
+    p = preset_params("PID", "tuned")
+    gains = [(p[f"{n}1"], p[f"{n}2"]) for n in ("KP", "KI", "KD")]
+    cg = fwcore.PidGains(*(fwcore.f2(g) for g in gains))
+    cs = fwcore.PidState()
+    ref = Pid(*gains, tau_max=0.29)
+    for x in inputs:
+        delta = [x.q[j] - x.qd[j] for j in range(2)]
+        tau = fwcore.F2()
+        lib.ctl_pid_step(cg, cs, fwcore.f2(delta), fwcore.f2(x.ddelta), x.dt, 0.29, tau)
+        r = ref.step(delta, x.ddelta, x.dt)
+        for j in range(2):
+            assert close(tau[j], r[j]), (j, tau[j], r[j])
+
+
+def asmc_params(yield_: bool) -> tuple[AsmcParams, fwcore.AsmcParams]:
+    p = preset_params("ASMC", "tuned")
+    py = AsmcParams(
+        h=(p["ASMC_H1"], p["ASMC_H2"]), ktr0=(p["ASMC_KTR0_1"], p["ASMC_KTR0_2"]),
+        kc0=(p["ASMC_KC0_1"], p["ASMC_KC0_2"]), k_plus=p["ASMC_KPLUS"], mu=p["ASMC_MU"],
+        adapt_m=(p["ASMC_ADAPT_M1"], p["ASMC_ADAPT_M2"]), gamma0=p["ASMC_GAMMA0"],
+        gamma1=p["ASMC_GAMMA1"], alpha=p["ASMC_ALPHA"], lam=p["ASMC_LAMBDA"], eps=p["ASMC_EPS"],
+        eps_s=p["ASMC_EPS_S"], ratio_tau=p["ASMC_RATIO_TAU"], yield_=yield_)
+    c = fwcore.AsmcParams(fwcore.f2(py.h), fwcore.f2(py.ktr0), fwcore.f2(py.kc0), py.k_plus, py.mu,
+                          fwcore.f2(py.adapt_m), py.gamma0, py.gamma1, py.alpha, py.lam, py.eps,
+                          py.eps_s, py.ratio_tau, int(yield_))
+    return py, c
+
+
+@pytest.mark.parametrize("yield_", [False, True])
+def test_asmc(lib, inputs: list[CtlIn], yield_: bool) -> None:  # type: ignore[no-untyped-def]
+    py_model, c_model = model()
+    py_p, c_p = asmc_params(yield_)
+    ref = Asmc(py_p, py_model)
+    st = fwcore.AsmcState()
+    for k, x in enumerate(inputs):
+        out = fwcore.CtlOut()
+        lib.ctl_asmc_step(c_p, c_model, st, c_in(x), out)
+        r = ref.step(x)
+        for j in range(2):
+            assert abs(out.s[j] - r.s[j]) < 1e-5, k
+            assert close(out.tau[j], r.tau[j]), (k, j, out.tau[j], r.tau[j])
+            assert close(out.k_a[j], r.k_a[j], 1e-4) and close(out.k_b[j], r.k_b[j], 1e-4), k
+
+
+def test_fuzzy_inference(lib) -> None:  # type: ignore[no-untyped-def]
+    grid = np.linspace(-1.3, 1.3, 27)
+    for s in grid:
+        for ds in grid:
+            assert lib.fuzzy_deps(float(s), float(ds)) == pytest.approx(rfz.deps(s, ds), abs=1e-5)
+    # s = ds = 0 fires only ZE/ZE -> ZE: the centre of gravity of the half triangle on
+    # [0, 0.25], 0.25/3 = 0.083 in the continuum, 0.080 on the 101-point grid
+    assert rfz.deps(0.0, 0.0) == pytest.approx(0.080, abs=1e-6)
+    # both large positive -> PL: the mirror image at the top of the universe
+    assert rfz.deps(1.0, 1.0) == pytest.approx(1 - 0.080, abs=1e-6)
+
+
+def test_fsmc(lib, inputs: list[CtlIn]) -> None:  # type: ignore[no-untyped-def]
+    py_model, c_model = model()
+    p = preset_params("FSMC", "tuned")
+
+    def pair(n: str) -> tuple[float, float]:
+        return (p[f"{n}1"], p[f"{n}2"])
+
+    names = ("FSMC_KP", "FSMC_KI", "FSMC_KD", "FSMC_EPS_HAT", "FSMC_DEPS_MAX", "FSMC_DELTA",
+             "FSMC_S_SCALE", "FSMC_DS_SCALE")
+    ref = rfz.Fsmc(rfz.FsmcParams(*(pair(n) for n in names)), py_model)
+    cp = fwcore.FsmcParams(*(fwcore.f2(pair(n)) for n in names))
+    st = fwcore.FsmcState()
+    for k, x in enumerate(inputs):
+        out = fwcore.CtlOut()
+        lib.ctl_fsmc_step(cp, c_model, st, c_in(x), out)
+        r = ref.step(x)
+        for j in range(2):
+            assert abs(out.s[j] - r.s[j]) < 1e-4 + 1e-4 * abs(r.s[j]), k
+            # the fuzzy gain and sat() are continuous: torques agree everywhere
+            assert close(out.tau[j], r.tau[j], 2e-4, 2e-3), (k, j, out.tau[j], r.tau[j])
+
+
+def test_super_twisting(lib, inputs: list[CtlIn]) -> None:  # type: ignore[no-untyped-def]
+    c = [fwcore.Sta(), fwcore.Sta()]
+    ref = [SuperTwisting(50.0), SuperTwisting(50.0)]
+    errs = []
+    for x in inputs:
+        for j in range(2):
+            r_sig = x.q[j] - x.qd[j]
+            zc = lib.sta_step(c[j], r_sig, 50.0, x.dt)
+            zp = ref[j].step(r_sig, x.dt)
+            errs.append(abs(zc - zp))
+    # sign() near zero can differ between float32 and float64 for a step: compare in rms
+    assert float(np.sqrt(np.mean(np.square(errs)))) < 2e-3
+
+
+def test_weighting_shaping_and_observer(lib, inputs: list[CtlIn]) -> None:  # type: ignore[no-untyped-def]
+    p = preset_params("ASMC", "tuned")
+    imp = fwcore.ImpParams(p["IMP_R"], p["IMP_B"], p["IMP_C"], p["IMP_KR"], p["IMP_KY"], 0, 1)
+    shaper = Shaper(p["IMP_KR"], p["IMP_KY"], yield_=False)
+    cst = fwcore.ImpState()
+    py_model, c_model = model()
+    obs_c = fwcore.Momentum()
+    obs_p = MomentumObserver(py_model, 50.0)
+    for x in inputs:
+        wc = lib.imp_weight(imp, fwcore.f2(x.f_hat))
+        wp = weight(x.f_hat, p["IMP_R"], p["IMP_B"], p["IMP_C"])
+        assert wc == pytest.approx(wp, abs=1e-5)
+        lib.imp_shape(imp, cst, wp, fwcore.f2(x.qd), fwcore.f2(x.dqd), fwcore.f2(x.ddqd),
+                      fwcore.f2(x.q), fwcore.f2(x.dq), x.dt)
+        shaper.step(wp, x.qd, x.dqd, x.ddqd, x.q, x.dq, x.dt)
+        assert shaper.qd is not None
+        for j in range(2):
+            assert cst.qd[j] == pytest.approx(shaper.qd[j], abs=1e-5)
+        tau_m = [0.1 * math.sin(x.q[0]), 0.0]
+        lib.est_momentum_step(obs_c, c_model, 50.0, fwcore.f2(x.q), fwcore.f2(x.dq), fwcore.f2(tau_m), x.dt)
+        r = obs_p.step(x.q, x.dq, tau_m, x.dt)
+        for j in range(2):
+            assert obs_c.r[j] == pytest.approx(r[j], abs=1e-4)
+    # the weighting's ends: no force -> robot in charge, a large force -> human in charge
+    assert weight([0.0, 0.0], 0.1, 3.0, 1500.0) > 0.999
+    assert weight([0.2, 0.0], 0.1, 3.0, 1500.0) < 1e-6
+
+
+def test_smc_signs() -> None:
+    """seed-1 eq. 51 with the spec's signs: an error above the reference is pushed back."""
+    x = CtlIn(q=[0.1, 0.0], dq=[0.0, 0.0], qd=[0.0, 0.0], dqd=[0.0, 0.0], ddqd=[0.0, 0.0],
+              ddelta=[0.0, 0.0], f_hat=[0.0, 0.0], w=1.0, dt=1e-3)
+    out = smc_step((0.1, 0.1), (0.01, 0.01), x)
+    assert out.tau[0] == -0.1  # delta > 0 -> push back (seed-1 eq. 51 signs)
