@@ -99,6 +99,7 @@ def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
     p.update(nominal_model(device.profile))
     p.update(sc.controller.firmware_params())
     p["TRAJ_STEEPNESS"] = sc.steepness
+    p["TRAJ_SHAPE"] = 1.0 if sc.shape == "cosine" else 0.0
     return p
 
 
@@ -193,7 +194,7 @@ class Run:
             plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
             plant.reset((math.radians(sc.initial_q_deg[0]), math.radians(sc.initial_q_deg[1])))
             traj = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in waypoints],
-                                     sc.steepness)
+                                     sc.steepness, sc.shape)
             meta = {"scenario": sc.name, "controller": sc.controller.name,
                     "preset": sc.controller.preset, "scenario_text": sc.text, "seed": sc.seed,
                     "profile": profile.name, "tick_rate_hz": sc.tick_rate_hz,

@@ -74,6 +74,7 @@ class Scenario:
     controller: ControllerConfig
     steepness: float
     waypoints: list[tuple[float, float, float]]  # (s, deg, deg)
+    shape: str
     fixtures: list[FixtureConfig]
     initial_q_deg: tuple[float, float]
     max_rmse_deg: float | None
@@ -238,6 +239,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
     t = _Reader(p, "therapy", data.get("therapy", {}))
     steep = t.number("steepness", 10.0, lo=0.0, lo_open=True, hi=100.0)
+    shape = t.string("shape", "sigmoid", ("sigmoid", "cosine"))
 
     def wp_ok(v: Any) -> bool:
         return isinstance(v, list) and 1 <= len(v) <= 64 and all(
@@ -298,7 +300,7 @@ def load_scenario(path: str | Path) -> Scenario:
     return Scenario(
         path=p, text=text, name=name, description=description, duration=duration, seed=seed,
         profile=profile, tick_rate_hz=rate, firmware=fw, controller=ctl, steepness=steep,
-        waypoints=wps, fixtures=fixtures, initial_q_deg=q0,
+        waypoints=wps, shape=shape, fixtures=fixtures, initial_q_deg=q0,
         max_rmse_deg=float(max_rmse) if max_rmse is not None else None,
     )
 

@@ -22,9 +22,14 @@ def _sig(x: float) -> float:
 
 
 class SigmoidTrajectory:
-    """Waypoints (t_s, q1_rad, q2_rad) and steepness ``a``."""
+    """Waypoints (t_s, q1_rad, q2_rad) and steepness ``a``; ``shape = "cosine"``
+    gives half-cosine segments instead (a sinusoid between its extrema)."""
 
-    def __init__(self, waypoints: Sequence[tuple[float, float, float]], steepness: float = 10.0) -> None:
+    def __init__(self, waypoints: Sequence[tuple[float, float, float]], steepness: float = 10.0,
+                 shape: str = "sigmoid") -> None:
+        if shape not in ("sigmoid", "cosine"):
+            raise ValueError(f"trajectory shape must be 'sigmoid' or 'cosine', got {shape!r}")
+        self.shape = shape
         if not waypoints:
             raise ValueError("a trajectory needs at least one waypoint")
         ts = [w[0] for w in waypoints]
@@ -51,8 +56,12 @@ class SigmoidTrajectory:
         w0, w1 = wps[k], wps[k + 1]
         period = w1[0] - w0[0]
         u = (t - w0[0]) / period
+        d1, d2 = w1[1] - w0[1], w1[2] - w0[2]
+        if self.shape == "cosine":
+            frac = 0.5 * (1.0 - math.cos(math.pi * u))
+            rate = 0.5 * math.pi * math.sin(math.pi * u) / period
+            return (w0[1] + d1 * frac, w0[2] + d2 * frac), (d1 * rate, d2 * rate)
         s = _sig(self.a * (u - 0.5))
         frac = (s - self._lo) / self._span
         rate = s * (1.0 - s) * self.a / (self._span * period)
-        d1, d2 = w1[1] - w0[1], w1[2] - w0[2]
         return (w0[1] + d1 * frac, w0[2] + d2 * frac), (d1 * rate, d2 * rate)

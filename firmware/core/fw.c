@@ -205,6 +205,7 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
     case PROTO_MSGS_PARAM_PARAM_ID_BACKEMF_COMP_CHOICE: p->motor.backemf_comp = v != 0.0f; break;
     case PROTO_MSGS_PARAM_PARAM_ID_SPEED_FILTER_HZ_CHOICE: p->speed_filter_hz = v; ok = finite_pos(v); break;
     case PROTO_MSGS_PARAM_PARAM_ID_TRAJ_STEEPNESS_CHOICE: fw->traj.steepness = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_TRAJ_SHAPE_CHOICE: fw->traj.shape = v != 0.0f; break;
     case PROTO_MSGS_PARAM_PARAM_ID_Q1_MIN_DEG_CHOICE: p->q_min_deg[0] = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_Q1_MAX_DEG_CHOICE: p->q_max_deg[0] = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_Q2_MIN_DEG_CHOICE: p->q_min_deg[1] = v; break;

@@ -8,6 +8,7 @@ void traj_init(traj_t *tr)
 {
     tr->n = 0u;
     tr->steepness = 10.0f;
+    tr->shape = 0;
 }
 
 int traj_set_waypoint(traj_t *tr, uint8_t index, float t, float q1, float q2)
@@ -64,6 +65,19 @@ void traj_eval(const traj_t *tr, float t, traj_sample_t *out)
             out->q[j] = tr->wp[tr->n - 1u].q[j];
             out->dq[j] = 0.0f;
             out->ddq[j] = 0.0f;
+        }
+        return;
+    }
+    if (tr->shape == 1) {
+        const float T = tr->wp[k + 1u].t - tr->wp[k].t;
+        const float u = (t - tr->wp[k].t) / T;
+        const float pi = 3.14159265358979f;
+        const float c = cosf(pi * u), sn = sinf(pi * u);
+        for (j = 0; j < 2; ++j) {
+            const float dz = tr->wp[k + 1u].q[j] - tr->wp[k].q[j];
+            out->q[j] = tr->wp[k].q[j] + dz * 0.5f * (1.0f - c);
+            out->dq[j] = dz * 0.5f * pi * sn / T;
+            out->ddq[j] = dz * 0.5f * pi * pi * c / (T * T);
         }
         return;
     }
