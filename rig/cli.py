@@ -135,6 +135,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from rig.reproduce import DOC, as_json, reproduce
+
+    rows = reproduce(Path(args.out), Path(args.doc) if args.doc else DOC, firmware=args.firmware,
+                     only=args.cases, progress=not args.json)
+    if args.json:
+        print(json.dumps(as_json(rows), indent=2))
+    else:
+        print(f"wrote {args.doc or DOC} ({len(rows)} cases; logs in {args.out})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rig",
                                  description="Hardware-in-the-loop rig for the orthosis firmware.")
@@ -163,6 +175,14 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list the scenarios with their descriptions")
     ls.add_argument("--dir", default=None)
     ls.set_defaults(func=cmd_list)
+
+    rp = sub.add_parser("reproduce", help="rerun the papers' comparisons; regenerate docs/reproduction.md")
+    rp.add_argument("--out", default="runs/reproduce", help="where the runs' logs go")
+    rp.add_argument("--doc", default=None, help="the document to write (default docs/reproduction.md)")
+    rp.add_argument("--cases", default=None, help="only the cases matching this glob, e.g. 'seed2_*'")
+    rp.add_argument("--firmware", default=None)
+    rp.add_argument("--json", action="store_true")
+    rp.set_defaults(func=cmd_reproduce)
 
     b = sub.add_parser("bench", help="real-time factor, per-stage cost and the floor")
     b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
