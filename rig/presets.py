@@ -41,7 +41,7 @@ PRESETS: dict[str, dict[str, dict[str, float]]] = {
             "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 4.2, "ASMC_ALPHA": 0.5, "ASMC_LAMBDA": 0.2,
             "ASMC_EPS": 0.05, "ASMC_EPS_S": 0.005, "ASMC_RATIO_TAU": 0.05,
             "IMP_R": 0.1, "IMP_B": 3.0, "IMP_C": 1500.0, "IMP_KR": 2.0, "IMP_KY": 5.0,
-            "SPEED_FILTER_HZ": 10.0,
+            "SPEED_FILTER_HZ": 10.0, "STA_L": 300.0,
         },
         # at the paper board's 10 ms period the 1 ms boundary layer is unstable
         # (K dt / eps_s = 8): a wider layer and a longer surface

@@ -51,6 +51,7 @@ class Case:
     period_ms: int
     params: dict[str, float] = field(default_factory=dict)
     label: str = ""
+    differentiator: str = "fd"
 
 
 def cases() -> list[Case]:
@@ -60,6 +61,9 @@ def cases() -> list[Case]:
         for ctl, preset in (("PID", "tuned"), ("SMC", "tuned"), ("ASMC", asmc_preset)):
             out.append(Case(f"fig5_{ctl.lower()}_{per}ms", "fig5", "seed1_fig5_therapy", ctl, preset, per,
                             label=ctl))
+        # the output-feedback variant: delta_b from the super-twisting differentiator (eq. 44-48)
+        out.append(Case(f"fig5_asmc_sta_{per}ms", "fig5", "seed1_fig5_therapy", "ASMC", asmc_preset, per,
+                        label="ASMC+STA", differentiator="sta"))
         for push in ("gradual", "fast"):
             for variant, params in (("impedance", {}), ("yield", {"ASMC_YIELD": 1.0}),
                                     ("no_impedance", {"IMP_ENABLE": 0.0})):
@@ -85,6 +89,7 @@ def run_case(case: Case, out_dir: Path, firmware: str | None) -> tuple[dict[str,
     sc.controller.name = case.controller
     sc.controller.preset = case.preset
     sc.controller.params = dict(case.params)
+    sc.controller.differentiator = case.differentiator
     sc.firmware.control_period_ms = case.period_ms
     res = Run(sc, out_dir / case.name, firmware=firmware).execute()
     if res.error:
@@ -219,6 +224,24 @@ def _rank(rows: list[dict[str, Any]], key: str) -> list[str]:
                                                            else sum(r[key])))]
 
 
+def _gains_section(a: Any, rows: list[dict[str, Any]]) -> None:
+    from rig.presets import PRESETS
+
+    used = sorted({(r["controller"], r["preset"]) for r in rows})
+    a("")
+    a("## Gains used")
+    a("")
+    a("Firmware parameters of each preset in these runs (SI units; sliding gains in rad/s).")
+    a("The papers' own values are the presets `paper` (seed-1) and `seed2`; on this plant")
+    a("they would ask several times the motors' 0.29 N·m.")
+    a("")
+    a("| controller | preset | parameters |")
+    a("| --- | --- | --- |")
+    for ctl, preset in used:
+        params = ", ".join(f"{k} = {v:g}" for k, v in PRESETS[ctl][preset].items())
+        a(f"| {ctl} | {preset} | {params} |")
+
+
 def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path) -> None:
     rel = {k: v.relative_to(path.parent).as_posix() for k, v in figs.items()}
     lines: list[str] = []
@@ -242,14 +265,17 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
           "| HF power > 10 Hz q1 / q2 |")
         a("| --- | --- | --- | --- | --- | --- | --- |")
         for r in sel:
-            a(f"| {r['controller']} | {r['preset']} | {_f(r['rmse_deg'])} | {_f(r['max_err_deg'])} | "
+            a(f"| {r['label']} | {r['preset']} | {_f(r['rmse_deg'])} | {_f(r['max_err_deg'])} | "
               f"{_f(r['energy'], 2)} | {_f(r['chattering_tv'], 1)} | {_f(r['chattering_hf_fraction'], 2)} |")
         a("")
-        by_rmse = _rank(sel, "rmse_deg")
-        by_tv = _rank(sel, "chattering_tv")
-        by_e = _rank(sel, "energy")
+        main3 = [r for r in sel if r["label"] in ("PID", "SMC", "ASMC")]
+        by_rmse = _rank(main3, "rmse_deg")
+        by_tv = _rank(main3, "chattering_tv")
+        by_e = _rank(main3, "energy")
         a(f"Ranking by RMSE (sum over joints): {' < '.join(by_rmse)}; by chattering: "
-          f"{' < '.join(by_tv)}; by energy: {' < '.join(by_e)}.")
+          f"{' < '.join(by_tv)}; by energy: {' < '.join(by_e)}. ASMC+STA is the output-feedback")
+        a("variant (δ_b from the super-twisting differentiator, seed-1 eq. 44–48, L = 300 rad/s²),")
+        a("shown beside the ranking.")
         a("")
         claims = []
         claims.append(("tracks better than PID and SMC", by_rmse[0] == "ASMC"))
@@ -272,6 +298,7 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
         a(f"![Fig. 5 tracking, {per} ms]({rel[f'fig5_{per}']})")
         a("")
         a(f"![Fig. 6 zoom, {per} ms]({rel[f'fig6_{per}']})")
+    _gains_section(a, rows)
     for push in ("gradual", "fast"):
         for per in PERIODS:
             sel = [r for r in rows if r["group"] == f"fig8_{push}" and r["period_ms"] == per]

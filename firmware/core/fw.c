@@ -73,7 +73,7 @@ static void set_defaults(fw_params_t *p)
     p->model.g1a = 0.0f;
     p->model.g1b = 0.0f;
     p->diff_mode = 0;
-    p->sta_l = 50.0f;
+    p->sta_l = 300.0f;
     p->est_ko = 50.0f;
     p->est_source = 0;
     p->tau_max = 0.29f;
