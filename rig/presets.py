@@ -38,7 +38,7 @@ PRESETS: dict[str, dict[str, dict[str, float]]] = {
         "tuned": {
             **_pair("ASMC_H", 0.02, 0.02), **_pair("ASMC_KTR0_", 4.0, 4.0), **_pair("ASMC_KC0_", 4.0, 4.0),
             "ASMC_KPLUS": 10.0, "ASMC_MU": 2.5, **_pair("ASMC_ADAPT_M", 10.0, 10.0),
-            "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 4.2, "ASMC_ALPHA": 0.5, "ASMC_LAMBDA": 0.2,
+            "ASMC_GAMMA0": 2.5, "ASMC_GAMMA1": 4.2, "ASMC_ALPHA": 0.3, "ASMC_LAMBDA": 0.2,
             "ASMC_EPS": 0.05, "ASMC_EPS_S": 0.005, "ASMC_RATIO_TAU": 0.05,
             "IMP_R": 0.1, "IMP_B": 3.0, "IMP_C": 1500.0, "IMP_KR": 2.0, "IMP_KY": 5.0,
             "SPEED_FILTER_HZ": 10.0, "STA_L": 300.0,
@@ -91,4 +91,4 @@ def preset_params(controller: str, preset: str) -> dict[str, float]:
                        f"known: {', '.join(table)}") from None
 
 PRESETS["ASMC"]["tuned_10ms"] = {**PRESETS["ASMC"]["tuned"], **_pair("ASMC_H", 0.03, 0.03),
-                                 "ASMC_EPS_S": 0.02}
+                                 "ASMC_EPS_S": 0.02, "ASMC_ALPHA": 0.5}
