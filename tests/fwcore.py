@@ -103,3 +103,21 @@ def load() -> ctypes.CDLL:
 
 def f2(a: list[float] | tuple[float, float]) -> ctypes.Array[ctypes.c_float]:
     return F2(float(a[0]), float(a[1]))
+
+
+class Waypoint(ctypes.Structure):
+    _fields_ = [("t", ctypes.c_float), ("q", F2)]
+
+
+class Traj(ctypes.Structure):
+    _fields_ = [("wp", Waypoint * 64), ("n", ctypes.c_uint8), ("steepness", ctypes.c_float),
+                ("shape", ctypes.c_int)]
+
+
+class TrajSample(ctypes.Structure):
+    _fields_ = [("q", F2), ("dq", F2), ("ddq", F2)]
+
+
+def load_traj(lib: ctypes.CDLL) -> None:
+    lib.traj_eval.restype = None
+    lib.traj_eval.argtypes = [ctypes.POINTER(Traj), ctypes.c_float, ctypes.POINTER(TrajSample)]

@@ -213,3 +213,24 @@ def test_smc_signs() -> None:
               ddelta=[0.0, 0.0], f_hat=[0.0, 0.0], w=1.0, dt=1e-3)
     out = smc_step((0.1, 0.1), (0.01, 0.01), x)
     assert out.tau[0] == -0.1  # delta > 0 -> push back (seed-1 eq. 51 signs)
+
+
+@pytest.mark.parametrize("shape", ["sigmoid", "cosine"])
+def test_trajectory_planner(lib, shape: str) -> None:  # type: ignore[no-untyped-def]
+    """firmware/core/traj.c against rig/trajectory.py (the rig's reference for metrics)."""
+    from rig.trajectory import SigmoidTrajectory
+
+    fwcore.load_traj(lib)
+    wps = [(0.0, 0.0, 0.0), (1.0, 0.3, -0.1), (2.5, -0.35, 0.2), (3.0, -0.35, 0.2), (4.0, 0.0, 0.0)]
+    ref = SigmoidTrajectory(wps, 10.0, shape)
+    tr = fwcore.Traj()
+    for i, (t, a, b) in enumerate(wps):
+        tr.wp[i].t, tr.wp[i].q[0], tr.wp[i].q[1] = t, a, b
+    tr.n, tr.steepness, tr.shape = len(wps), 10.0, int(shape == "cosine")
+    out = fwcore.TrajSample()
+    for k in range(-100, 4600, 7):
+        t = k * 1e-3
+        lib.traj_eval(tr, t, out)
+        (q1, q2), (dq1, dq2) = ref(t)
+        assert out.q[0] == pytest.approx(q1, abs=2e-6) and out.q[1] == pytest.approx(q2, abs=2e-6)
+        assert out.dq[0] == pytest.approx(dq1, abs=2e-4) and out.dq[1] == pytest.approx(dq2, abs=2e-4)
