@@ -10,6 +10,7 @@ Reflected rotor inertia N^2 J_rotor is added on each joint's own axis.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from virtual_device.motor import MotorParams
 from virtual_device.profile import Profile
@@ -22,45 +23,63 @@ def _inertial(mass: float, z: float, ixx: float, iyy: float, izz: float) -> str:
     )
 
 
+@dataclass(frozen=True)
+class Gimbal:
+    """The profile's geometry, with the derived inertias (URDF and firmware model agree)."""
+
+    h2: float  # q2 axis above q1 (m)
+    hc: float  # head centre above q1 (m)
+    mf: float  # frame mass (kg)
+    zf: float  # frame centre of mass above q1 (m)
+    mh: float  # head mass (kg)
+    r: float  # head radius (m)
+    j_refl: float  # reflected rotor inertia N^2 J (kg.m^2)
+
+    @classmethod
+    def from_profile(cls, profile: Profile) -> Gimbal:
+        g = "geometry"
+        return cls(
+            h2=profile.number(f"{g}.q2_axis_height", positive=True),
+            hc=profile.number(f"{g}.head_com_height", positive=True),
+            mf=profile.number(f"{g}.frame_mass", positive=True),
+            zf=profile.number(f"{g}.frame_com_height"),
+            mh=profile.number(f"{g}.head_mass", positive=True),
+            r=profile.number(f"{g}.head_radius", positive=True),
+            j_refl=MotorParams.from_profile(profile).reflected_inertia,
+        )
+
+    @property
+    def i_frame(self) -> float:
+        return self.mf * self.h2**2 / 12.0  # thin ring segment, [E]
+
+    @property
+    def i_head(self) -> float:
+        return 0.4 * self.mh * self.r**2  # solid sphere
+
+
 def nominal_model(profile: Profile) -> dict[str, float]:
     """The firmware's nominal model (firmware/core/model.h) from the same numbers:
     diagonal inertia at q = 0 about each axis (kg.m^2), gravity coefficients
     (N.m) with g1 = sin q1 (G1_A + G1_B cos q2), g2 = G1_B cos q1 sin q2,
     and the gearbox's Coulomb friction at the joint (N.m)."""
-    g = "geometry"
-    h2 = profile.number(f"{g}.q2_axis_height", positive=True)
-    hc = profile.number(f"{g}.head_com_height", positive=True)
-    mf = profile.number(f"{g}.frame_mass", positive=True)
-    zf = profile.number(f"{g}.frame_com_height")
-    mh = profile.number(f"{g}.head_mass", positive=True)
-    r = profile.number(f"{g}.head_radius", positive=True)
-    motor = MotorParams.from_profile(profile)
-    i_frame = mf * h2**2 / 12.0
-    i_head = 0.4 * mh * r**2
+    gb = Gimbal.from_profile(profile)
     grav = 9.81
     return {
-        "MODEL_M1": i_frame + motor.reflected_inertia + mf * zf**2 + i_head + mh * hc**2,
-        "MODEL_M2": i_head + motor.reflected_inertia + mh * (hc - h2) ** 2,
-        "MODEL_G1_A": grav * (mh * h2 + mf * zf),
-        "MODEL_G1_B": grav * mh * (hc - h2),
+        "MODEL_M1": gb.i_frame + gb.j_refl + gb.mf * gb.zf**2 + gb.i_head + gb.mh * gb.hc**2,
+        "MODEL_M2": gb.i_head + gb.j_refl + gb.mh * (gb.hc - gb.h2) ** 2,
+        "MODEL_G1_A": grav * (gb.mh * gb.h2 + gb.mf * gb.zf),
+        "MODEL_G1_B": grav * gb.mh * (gb.hc - gb.h2),
         "MODEL_FRIC_B": 0.0,
-        "MODEL_FRIC_C": motor.coulomb_out,
+        "MODEL_FRIC_C": MotorParams.from_profile(profile).coulomb_out,
     }
 
 
 def build_urdf(profile: Profile) -> str:
-    g = "geometry"
-    h2 = profile.number(f"{g}.q2_axis_height", positive=True)
-    hc = profile.number(f"{g}.head_com_height", positive=True)
-    mf = profile.number(f"{g}.frame_mass", positive=True)
-    zf = profile.number(f"{g}.frame_com_height")
-    mh = profile.number(f"{g}.head_mass", positive=True)
-    r = profile.number(f"{g}.head_radius", positive=True)
-    lo1, hi1 = (math.radians(v) for v in profile.vector(f"{g}.q1_limits", 2))
-    lo2, hi2 = (math.radians(v) for v in profile.vector(f"{g}.q2_limits", 2))
-    j_refl = MotorParams.from_profile(profile).reflected_inertia
-    i_frame = mf * h2**2 / 12.0  # thin ring segment, [E]
-    i_head = 0.4 * mh * r**2  # solid sphere
+    gb = Gimbal.from_profile(profile)
+    h2, hc, mf, zf, mh = gb.h2, gb.hc, gb.mf, gb.zf, gb.mh
+    lo1, hi1 = (math.radians(v) for v in profile.vector("geometry.q1_limits", 2))
+    lo2, hi2 = (math.radians(v) for v in profile.vector("geometry.q2_limits", 2))
+    j_refl, i_frame, i_head = gb.j_refl, gb.i_frame, gb.i_head
     # the frame turns about x only: keep its tensor physical (ixx <= iyy + izz)
     i_side = max(i_frame, 0.5 * (i_frame + j_refl))
     return f"""<?xml version="1.0"?>
