@@ -39,6 +39,7 @@ PERIODS = (10, 1)
 PUSH_WINDOW = (2.0, 9.1)  # s: from the push's start to the end of its release
 SEED2_END = 15.0
 SEED2_PAPER = {"PID": 11.42, "FSMC": 4.15}
+NO_SR6 = {"INTERACTION_LIMIT_NM": 100.0}
 
 
 @dataclass
@@ -67,8 +68,11 @@ def cases() -> list[Case]:
         for push in ("gradual", "fast"):
             for variant, params in (("impedance", {}), ("yield", {"ASMC_YIELD": 1.0}),
                                     ("no_impedance", {"IMP_ENABLE": 0.0})):
+                # the paper's firmware has no interaction-torque supervisor (SR-6): switch
+                # it off so that the controllers themselves are compared
                 out.append(Case(f"fig8_{push}_{variant}_{per}ms", f"fig8_{push}", f"patient_push_{push}",
-                                "ASMC", asmc_preset, per, params, label=variant.replace("_", " ")))
+                                "ASMC", asmc_preset, per, {**params, **NO_SR6},
+                                label=variant.replace("_", " ")))
         for ctl, preset in (("PID", "seed2"), ("FSMC", "tuned")):
             out.append(Case(f"seed2_{ctl.lower()}_{per}ms", "seed2", "seed2_sinusoid", ctl, preset, per,
                             label=f"{ctl} ({preset})"))
@@ -311,7 +315,9 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
             rise = "2 s" if push == "gradual" else "0.2 s"
             a(f"({rise} rise), holds 5 s, releases at 9 s, while the therapy moves q1 to")
             a("20° and back. *impedance* is the adaptive SMC with eq. 5–7 in hold mode (the paper's")
-            a("figures), *yield* lets q_d follow the patient, *no impedance* keeps w = 1.")
+            a("figures), *yield* lets q_d follow the patient, *no impedance* keeps w = 1. The")
+            a("firmware's interaction-torque supervisor (SR-6, docs/safety.md) is off in these runs,")
+            a("as the paper's firmware had none: with it on, *no impedance* ends in the safe state.")
             a("")
             a("| variant | peak interaction torque (N·m) | w min | q1 range while w < 0.05 (°) "
               "| max \\|e\\| from 2 s after release (°) |")

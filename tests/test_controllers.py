@@ -62,7 +62,8 @@ def pushes(asan_firmware: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     out = {}
     for label, params in (("impedance", {}), ("none", {"IMP_ENABLE": 0.0})):
         sc = load_scenario("patient_push_gradual")
-        sc.controller.params = params
+        # the controllers themselves, without the interaction-torque supervisor (SR-6)
+        sc.controller.params = {**params, "INTERACTION_LIMIT_NM": 100.0}
         res = Run(sc, tmp_path_factory.mktemp(label), firmware=asan_firmware).execute()
         assert res.error is None
         out[label] = read_log(res.log).ticks

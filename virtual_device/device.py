@@ -110,7 +110,11 @@ class VirtualDevice:
         out["TAU_MAX"] = p.number("firmware.tau_max", positive=True)
         out["CURRENT_MAX_A"] = p.number("firmware.current_max", positive=True)
         out["POT_RAIL_MARGIN"] = p.number("firmware.pot_rail_margin", min_value=0.0)
-        lo1, hi1 = p.vector("geometry.q1_limits", 2)
-        lo2, hi2 = p.vector("geometry.q2_limits", 2)
+        lo1, hi1 = p.vector("firmware.q1_soft_limits", 2)
+        lo2, hi2 = p.vector("firmware.q2_soft_limits", 2)
         out.update(Q1_MIN_DEG=lo1, Q1_MAX_DEG=hi1, Q2_MIN_DEG=lo2, Q2_MAX_DEG=hi2)
+        out["OVERCURRENT_A"] = p.number("firmware.overcurrent", positive=True)
+        out["OVERCURRENT_MS"] = p.number("firmware.overcurrent_time", positive=True)
+        out["INTERACTION_LIMIT_NM"] = p.number("firmware.interaction_limit", positive=True)
+        out["INTERACTION_MS"] = p.number("firmware.interaction_time", min_value=0.0)
         return out

@@ -80,6 +80,10 @@ static void set_defaults(fw_params_t *p)
     p->speed_filter_hz = 25.0f;
     p->pot_rail_margin = 8.0f;
     p->current_max_a = 2.0f;
+    p->overcurrent_a = 0.6f;
+    p->overcurrent_ms = 200.0f;
+    p->interaction_limit = 0.25f;
+    p->interaction_ms = 20.0f;
 }
 
 void fw_init(fw_t *fw, const fw_io_t *io)
@@ -212,6 +216,10 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
     case PROTO_MSGS_PARAM_PARAM_ID_Q2_MAX_DEG_CHOICE: p->q_max_deg[1] = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_POT_RAIL_MARGIN_CHOICE: p->pot_rail_margin = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_CURRENT_MAX_A_CHOICE: p->current_max_a = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_OVERCURRENT_A_CHOICE: p->overcurrent_a = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_OVERCURRENT_MS_CHOICE: p->overcurrent_ms = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_LIMIT_NM_CHOICE: p->interaction_limit = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_MS_CHOICE: p->interaction_ms = v; ok = ok && v >= 0.0f; break;
     case PROTO_MSGS_PARAM_PARAM_ID_SMC_K1_CHOICE: p->smc.k[0] = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_SMC_K2_CHOICE: p->smc.k[1] = v; break;
     case PROTO_MSGS_PARAM_PARAM_ID_SMC_H1_CHOICE: p->smc.h[0] = v; break;
@@ -340,6 +348,8 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
         control_reset(fw);
         fw->faults = 0u;
         memset(fw->implausible, 0, sizeof(fw->implausible));
+        memset(fw->overcurrent_ticks, 0, sizeof(fw->overcurrent_ticks));
+        memset(fw->interaction_ticks, 0, sizeof(fw->interaction_ticks));
         fw->have_tick = 0;
         fw->state = c.start ? FW_STATE_RUN : FW_STATE_IDLE;
         emit(fw, FW_EV_CONFIG_OK);
@@ -444,6 +454,17 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
     est_momentum_step(&fw->est, &p->model, p->est_ko, in.q, in.dq, tau_m, dt);
     fw->f_hat[0] = in.f_hat[0] = fw->est.r[0];
     fw->f_hat[1] = in.f_hat[1] = fw->est.r[1];
+    /* SR-6 the device must not force the patient beyond the physician's limit */
+    for (j = 0; j < 2; ++j) {
+        if (fabsf(in.f_hat[j]) > p->interaction_limit) {
+            fw->interaction_ticks[j] += fw->period_ticks;
+            if ((float)fw->interaction_ticks[j] * 1000.0f / (float)fw->tick_rate_hz >= p->interaction_ms) {
+                enter_safe(fw, FW_FAULT_INTERACTION);
+            }
+        } else {
+            fw->interaction_ticks[j] = 0u;
+        }
+    }
     fw->w = (fw->controller == FW_CTL_ASMC) ? imp_weight(&p->imp, in.f_hat) : 1.0f;
     in.w = fw->w;
 
@@ -615,6 +636,23 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
                             (uint16_t)(FW_FAULT_POT1 << j));
             check_plausible(fw, 2 + j, fabsf(amps) > fw->p.current_max_a,
                             (uint16_t)(FW_FAULT_CUR1 << j));
+            /* SR-2 sustained overcurrent: |I| above the limit for overcurrent_ms */
+            if (fabsf(amps) > fw->p.overcurrent_a) {
+                fw->overcurrent_ticks[j]++;
+                if ((float)fw->overcurrent_ticks[j] * 1000.0f / (float)fw->tick_rate_hz >=
+                    fw->p.overcurrent_ms) {
+                    enter_safe(fw, FW_FAULT_OVERCURRENT);
+                }
+            } else {
+                fw->overcurrent_ticks[j] = 0u;
+            }
+            /* SR-5 joint beyond its software limit (a plausible reading, else SR-1 acts) */
+            if (c > margin && c < (float)FW_ADC_MAX - margin) {
+                const float deg = (c - fw->p.pot[j].zero_counts) * fw->p.pot[j].per_count;
+                if (deg < fw->p.q_min_deg[j] || deg > fw->p.q_max_deg[j]) {
+                    enter_safe(fw, FW_FAULT_JOINT_LIMIT);
+                }
+            }
         }
         if (s.status & 1u) {
             enter_safe(fw, FW_FAULT_DIAG1);

@@ -39,6 +39,9 @@ typedef enum { FW_STATE_IDLE = 0, FW_STATE_RUN = 1, FW_STATE_SAFE = 2 } fw_state
 #define FW_FAULT_DIAG1 (1u << 6)
 #define FW_FAULT_DIAG2 (1u << 7)
 #define FW_FAULT_WALL_GUARD (1u << 8)
+#define FW_FAULT_OVERCURRENT (1u << 9)
+#define FW_FAULT_JOINT_LIMIT (1u << 10)
+#define FW_FAULT_INTERACTION (1u << 11)
 /* Faults that clear by themselves once good SENSOR frames resume. */
 #define FW_FAULTS_SELF_CLEARING (FW_FAULT_LINK_SILENCE | FW_FAULT_BAD_FRAMES | FW_FAULT_WALL_GUARD)
 
@@ -80,6 +83,10 @@ typedef struct {
     float q_max_deg[2];
     float pot_rail_margin; /* counts from either rail that mean open/short */
     float current_max_a;   /* |I| above this is implausible */
+    float overcurrent_a;   /* |I| above this for overcurrent_ms: sustained overcurrent */
+    float overcurrent_ms;
+    float interaction_limit; /* N.m: |f_hat| above it for interaction_ms forces the patient */
+    float interaction_ms;
 } fw_params_t;
 
 typedef struct {
@@ -135,6 +142,8 @@ typedef struct {
     uint8_t recover_count;
     uint8_t bad_consecutive;
     uint8_t implausible[4];
+    uint32_t overcurrent_ticks[2];
+    uint32_t interaction_ticks[2];
 
     /* counters */
     uint16_t bad_frames;
