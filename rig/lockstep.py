@@ -36,12 +36,14 @@ from firmware_link import LinkClosedError
 from firmware_link.framing import BAD_FRAME, encode_frame
 from firmware_link.links import StreamLink
 from rig.errors import FirmwareExited, FirmwareStalled
+from rig.faults import FaultSet
 from rig.processes import FirmwareProcess, describe_exit
 from rig.recorder import Recorder
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
 from virtual_device import VirtualDevice
 
+RAD2DEG = 57.29577951308232
 STALL_DROPS = 3  # consecutive missing commands that mean the firmware stalled
 FirmwareAction = Callable[[FirmwareProcess], None]
 
@@ -57,7 +59,7 @@ def stderr_tail(proc: FirmwareProcess | None) -> str:
 def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
                  rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
                  period: int, latency: int, command_timeout: float,
-                 sensor_gaps: Sequence[tuple[int, int]] = (),
+                 faults: FaultSet | None = None,
                  actions: Sequence[tuple[int, FirmwareAction]] = (),
                  frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None,
                  progress: Callable[[int, int], None] | None = None) -> int:
@@ -92,7 +94,6 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     sample = device.sample
     status_bits = device.status_bits
     step = plant.step
-    gaps = deque(sensor_gaps)
     todo = deque(sorted(actions, key=lambda a: a[0]))
     backlog: deque[tuple[int, bytes]] = deque()
     # counters recorded per tick count what the loop has consumed, in stream
@@ -120,7 +121,9 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                               + stderr_tail(proc), code, k)
 
     def wait_command(k: int, t_sent: int) -> tuple[float, ...] | None:
-        """Consume the stream up to COMMAND(k); None if it never comes."""
+        """Consume the stream up to COMMAND(k); None if it never comes.
+
+        With a link delay, k is the (older) tick of the SENSOR that went out."""
         nonlocal qd1, qd2, tau1, tau2, s1, s2, fw_bad, drops_in_a_row, consumed, bad_consumed
         nonlocal w, fh1, fh2, ka1, ka2, kb1, kb2
         want = k & 0xFFF
@@ -183,22 +186,32 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                 f"{command_timeout:g} s each (last tick {k}); it is still running", k)
         return
 
+    def live() -> dict[str, float]:
+        """The signals a fault's `when` condition may test, at the tick's start."""
+        q, dq, te = plant.q, plant.dq, plant.tau_ext
+        return {"q1": q[0] * RAD2DEG, "q2": q[1] * RAD2DEG, "dq1": dq[0] * RAD2DEG, "dq2": dq[1] * RAD2DEG,
+                "tau_ext1": te[0], "tau_ext2": te[1], "current1": m1.current, "current2": m2.current,
+                "fw_state": float(fw_state), "w": w}
+
     def prepare(k: int) -> tuple[Any, ...]:
-        """Sample the plant at tick k and build the frame that goes out."""
+        """Sample the plant at tick k (faults applied) and build what goes on the wire."""
+        if faults:
+            faults.begin_tick(k, k * dt, live)
         q = plant.q
         adc = sample(q)
+        if faults:
+            adc = faults.adc(k, k * dt, adc)
         diag = status_bits()
-        while gaps and k >= gaps[0][1]:
-            gaps.popleft()
-        suppressed = bool(gaps) and gaps[0][0] <= k
-        if suppressed:
-            frame = encode_frame(clock_id, clock_enc(k & 0xFFF, 1))
-        else:
-            frame = encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
-        answer = True
+        frame = encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
+        expect: int | None = k
+        delivered = True
+        if link_faults and faults is not None:
+            frame, expect, delivered = faults.link(k, frame, encode_frame(clock_id, clock_enc(k & 0xFFF, 1)))
         if frame_filter is not None:
             frame, answer = frame_filter(k, frame)
-        return frame, answer, suppressed, q, plant.dq, m1.current, m2.current, adc, diag
+            if not answer:
+                expect = None
+        return frame, expect, not delivered, q, plant.dq, m1.current, m2.current, adc, diag
 
     def send(k: int, frame: bytes) -> int:
         while todo and todo[0][0] <= k:
@@ -206,21 +219,24 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
             if proc is not None:
                 act(proc)
         t = perf()
+        if not frame:
+            return t  # the link carried nothing this tick (a fault)
         try:
             send_framed(frame)
         except LinkClosedError:
             raise exited(k) from None
         return t
 
+    link_faults = bool(faults) and any(f.layer == "link" for f in faults.faults)  # type: ignore[union-attr]
     cur = prepare(0)
     t_cur = send(0, cur[0])
     for k in range(n_ticks):
-        _, answer, suppressed, q, dq, i1, i2, adc, diag = cur
-        owed = answer and k % period == 0
+        _, expect, suppressed, q, dq, i1, i2, adc, diag = cur
+        owed = expect is not None and expect % period == 0
         if owed and latency == 0:
-            c = wait_command(k, t_cur)
+            c = wait_command(expect, t_cur)
             if c is not None:
-                pending.append((k, k, c))
+                pending.append((k, expect, c))
         while pending and pending[0][0] <= k:
             _, cmd_tick, c = pending.popleft()
             fw_state = c[1]
@@ -242,9 +258,9 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
             if early:
                 t_nxt = send(k + 1, nxt[0])
         if owed and latency > 0:
-            c = wait_command(k, t_cur)
+            c = wait_command(expect, t_cur)
             if c is not None:
-                pending.append((k + latency, k, c))
+                pending.append((k + latency, expect, c))
         rec_tick(k * 1_000_000_000 // tick_rate_hz, (
             k, k * dt, q[0], q[1], dq[0], dq[1], r1, r2, tau[0], tau[1], te[0], te[1],
             tf[0], tf[1], ee[0], ee[1], ee[2], i1, i2, v1, v2, adc[0], adc[1], adc[2], adc[3],

@@ -17,6 +17,7 @@ from typing import Any
 from firmware_link import load_catalogue, open_link
 from firmware_link.links import PtyLink, StreamLink
 from rig.errors import FirmwareExited, FirmwareStalled
+from rig.faults import Fault, FaultSet, parse_fault
 from rig.handshake import FirmwareIdentity, LinkConfig, handshake
 from rig.lockstep import run_lockstep
 from rig.metrics import compute_metrics
@@ -117,7 +118,10 @@ class Run:
     link
         Link URL (``pty`` for the native firmware).
     sensor_gaps
-        Intervals (s) during which SENSOR frames are withheld (CLOCK instead).
+        Intervals (s) during which SENSOR frames are withheld (CLOCK instead):
+        shorthand for ``link:burst`` faults.
+    faults
+        Faults to inject (rig/faults.py), besides those of the scenario.
     on_progress
         Called with (tick, total) about every simulated second.
     firmware_actions
@@ -134,6 +138,7 @@ class Run:
     def __init__(self, scenario: Scenario, out_dir: Path, *, firmware: str | Path | None = None,
                  link: str = "pty", gui: bool = False,
                  sensor_gaps: Sequence[tuple[float, float]] = (),
+                 faults: Sequence[Fault] = (),
                  on_progress: Callable[[int, int], None] | None = None,
                  firmware_actions: Sequence[tuple[float, Callable[[FirmwareProcess], None]]] = (),
                  frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None) -> None:
@@ -142,13 +147,13 @@ class Run:
         self.firmware_spec = firmware
         self.link_url = link
         self.gui = gui
-        self.sensor_gaps = [(round(a * scenario.tick_rate_hz), round(b * scenario.tick_rate_hz))
-                            for a, b in sensor_gaps]
+        self.faults = list(faults) + [parse_fault(f"link:burst@{a!r}s-{b!r}s") for a, b in sensor_gaps]
         self.on_progress = on_progress
         self.firmware_actions = sorted(
             (round(t * scenario.tick_rate_hz), i, a) for i, (t, a) in enumerate(firmware_actions))
         self.frame_filter = frame_filter
         self.proc: FirmwareProcess | None = None
+        self.fault_set: FaultSet | None = None
         self.loop_seconds = 0.0
 
     # -- set-up ------------------------------------------------------------
@@ -192,6 +197,8 @@ class Run:
             if isinstance(link, PtyLink):
                 link.release_slave()
             plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
+            self.fault_set = FaultSet([*sc.faults, *self.faults], sc.seed)
+            self.fault_set.bind(device, plant, self.proc)
             plant.reset((math.radians(sc.initial_q_deg[0]), math.radians(sc.initial_q_deg[1])))
             traj = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in waypoints],
                                      sc.steepness, sc.shape)
@@ -200,6 +207,7 @@ class Run:
                     "profile": profile.name, "tick_rate_hz": sc.tick_rate_hz,
                     "control_period_ticks": period, "latency_ticks": sc.firmware.latency_ticks,
                     "firmware_version": fid.version, "protocol_version": fid.protocol_version,
+                    "faults": [f.spec for f in self.fault_set.faults],
                     "format": "orthosis-hil log 1"}
             rec = Recorder(log_path, meta)
             rec.event(0, "start")
@@ -258,5 +266,5 @@ class Run:
             link=link, plant=plant, device=device, traj=traj, rec=rec, proc=self.proc,
             n_ticks=sc.ticks, tick_rate_hz=sc.tick_rate_hz, period=period,
             latency=sc.firmware.latency_ticks, command_timeout=sc.firmware.command_timeout_s,
-            sensor_gaps=self.sensor_gaps, actions=[(k, a) for k, _, a in self.firmware_actions],
+            faults=self.fault_set, actions=[(k, a) for k, _, a in self.firmware_actions],
             frame_filter=self.frame_filter, progress=self.on_progress)

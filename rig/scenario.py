@@ -16,7 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from firmware_link.catalogue import load_catalogue
+from rig.conditions import ConditionError, parse_condition
 from rig.errors import ScenarioError
+from rig.faults import GRAMMAR, Fault, FaultError, parse_fault
 from rig.presets import CONTROLLERS, PRESETS, preset_params
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -78,6 +80,7 @@ class Scenario:
     fixtures: list[FixtureConfig]
     initial_q_deg: tuple[float, float]
     max_rmse_deg: float | None
+    faults: list[Fault] = field(default_factory=list)
 
     @property
     def ticks(self) -> int:
@@ -170,7 +173,7 @@ FIXTURE_TYPES = {
     "patient_push": ("stiffness", "start", "rise", "hold", "fall", "attachment"),
 }
 FIXTURE_REQUIRED = {"patient_push": ("stiffness", "start", "rise", "hold", "fall")}
-SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "initial", "pass")
+SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "faults", "initial", "pass")
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -287,6 +290,21 @@ def load_scenario(path: str | Path) -> Scenario:
         r.done()
         fixtures.append(FixtureConfig(kind, params))
 
+    faults: list[Fault] = []
+    raw_faults = data.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise ScenarioError(f"{p}: faults: expected an array of tables [[faults]] with spec = \"{GRAMMAR}\"")
+    for i, fx in enumerate(raw_faults):
+        r = _Reader(p, f"faults[{i}]", fx)
+        spec = r.string("spec", _REQUIRED)
+        when_text = r.get("when", None, lambda v: isinstance(v, str), "a condition, e.g. '|q1| > 10deg'")
+        r.done()
+        try:
+            when = parse_condition(when_text) if when_text is not None else None
+            faults.append(parse_fault(spec, when))
+        except (FaultError, ConditionError) as err:
+            raise ScenarioError(f"{p}: faults[{i}]: {err}") from None
+
     ini = _Reader(p, "initial", data.get("initial", {}))
     q0 = ini.pair("q_deg", [0.0, 0.0])
     ini.done()
@@ -301,7 +319,7 @@ def load_scenario(path: str | Path) -> Scenario:
         path=p, text=text, name=name, description=description, duration=duration, seed=seed,
         profile=profile, tick_rate_hz=rate, firmware=fw, controller=ctl, steepness=steep,
         waypoints=wps, shape=shape, fixtures=fixtures, initial_q_deg=q0,
-        max_rmse_deg=float(max_rmse) if max_rmse is not None else None,
+        max_rmse_deg=float(max_rmse) if max_rmse is not None else None, faults=faults,
     )
 
 

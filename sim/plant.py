@@ -72,6 +72,13 @@ class Plant:
                                      targetVelocities=[0.0] * self.n, forces=self.coulomb,
                                      physicsClientId=cid)
         self.head = self.link_index["head"]
+        # mechanical faults: friction scale, locked joints, gear backlash (rig/faults.py)
+        self._friction_scale = [1.0] * self.n
+        self._locked = [False] * self.n
+        self._gap = [0.0] * self.n
+        self._gear = [0.0] * self.n  # gear angle relative to the joint, within +-gap/2
+        self._gear_speed = [0.0] * self.n
+        self._gear_inertia = MotorParams.from_profile(profile).reflected_inertia
         self.fixtures: list[tuple[Fixture, int]] = []
         for f in fixtures or []:
             self.add_fixture(f)
@@ -86,6 +93,48 @@ class Plant:
             raise ValueError(f"fixture link {fixture.link!r} is not a link of the plant "
                              f"({', '.join(self.link_index)})")
         self.fixtures.append((fixture, self.link_index[fixture.link]))
+
+    def _apply_joint_motors(self) -> None:
+        forces = [1e3 if self._locked[j] else self.coulomb[j] * self._friction_scale[j] for j in self.joints]
+        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
+                                     targetVelocities=[0.0] * self.n, forces=forces,
+                                     physicsClientId=self._cid)
+
+    def set_friction_scale(self, j: int, k: float) -> None:
+        """Coulomb friction of joint j times k (a worn or jammed gearbox)."""
+        self._friction_scale[j] = k
+        self._apply_joint_motors()
+
+    def set_locked(self, j: int, locked: bool) -> None:
+        """Lock joint j where it is (a seized gearbox)."""
+        self._locked[j] = locked
+        self._apply_joint_motors()
+
+    def set_backlash(self, j: int, gap_rad: float) -> None:
+        """Total backlash of joint j's gear train (rad); 0 removes it."""
+        self._gap[j] = gap_rad
+        self._gear[j] = 0.0
+        self._gear_speed[j] = 0.0
+
+    def _through_gears(self, tau: tuple[float, float]) -> tuple[float, float]:
+        """Backlash: the motor turns the gear (its reflected inertia) freely inside the
+        gap and drives the joint only at either flank."""
+        out = list(tau)
+        dt = self.dt
+        for j in self.joints:
+            half = 0.5 * self._gap[j]
+            if half == 0.0:
+                continue
+            rel, v = self._gear[j], self._gear_speed[j] + tau[j] / self._gear_inertia * dt
+            rel_next = rel + (v - self.dq[j]) * dt
+            if (rel_next >= half and tau[j] >= 0.0) or (rel_next <= -half and tau[j] <= 0.0):
+                self._gear[j] = half if tau[j] >= 0.0 else -half  # on the flank: torque passes
+                self._gear_speed[j] = self.dq[j]
+            else:
+                self._gear[j] = max(-half, min(half, rel_next))
+                self._gear_speed[j] = v
+                out[j] = 0.0
+        return (out[0], out[1])
 
     def _read(self) -> None:
         s = pb.getJointStates(self.body, self.joints, physicsClientId=self._cid)
@@ -131,6 +180,8 @@ class Plant:
         step; ``tau_ext`` and ``ee`` those at its start (the tick's state).
         """
         self._tau_ext = self._apply_fixtures()
+        if self._gap[0] or self._gap[1]:
+            tau = self._through_gears(tau)
         self._tau_motor = tau
         pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=tau,
                                      physicsClientId=self._cid)

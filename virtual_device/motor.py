@@ -77,7 +77,7 @@ class MotorParams:
 class GearMotor:
     """One gearmotor with its armature current as state."""
 
-    __slots__ = ("_a", "_dt", "_frac", "current", "current_avg", "params")
+    __slots__ = ("_a", "_dt", "_frac", "current", "current_avg", "open_circuit", "params", "torque_scale")
 
     def __init__(self, params: MotorParams, dt: float) -> None:
         self.params = params
@@ -87,12 +87,15 @@ class GearMotor:
         self._frac = tau_e / dt * (1.0 - self._a)
         self.current = 0.0
         self.current_avg = 0.0
+        #: faults: a broken winding, and a fraction of the torque that is lost
+        self.open_circuit = False
+        self.torque_scale = 1.0
 
     def step(self, voltage: float, connected: bool, omega_out: float) -> float:
         """Advance one step; return the output torque (N.m), Coulomb friction excluded."""
         p = self.params
         omega_m = p.ratio * omega_out
-        if not connected:
+        if not connected or self.open_circuit:
             self.current = 0.0
             self.current_avg = 0.0
             return -p.efficiency * p.ratio * p.viscous * omega_m
@@ -100,4 +103,4 @@ class GearMotor:
         d0 = self.current - i_ss
         self.current = i_ss + d0 * self._a
         self.current_avg = i_ss + d0 * self._frac
-        return p.efficiency * p.ratio * (p.kt * self.current_avg - p.viscous * omega_m)
+        return p.efficiency * p.ratio * (self.torque_scale * p.kt * self.current_avg - p.viscous * omega_m)

@@ -1,0 +1,113 @@
+"""Conditions over a run's signals: ``|q1| > 10deg``, ``fw_state == SAFE``, ``t >= 2s``.
+
+Grammar: ``[|]SIGNAL[|] OP NUMBER[UNIT]`` or ``SIGNAL OP NAME`` for the
+firmware state (IDLE, RUN, SAFE), with OP one of < <= > >= == !=. Units are
+converted to the signal's own (deg for angles, N.m, A, s). The same
+condition evaluates on a log (arrays -> boolean array) and live in the loop
+(scalars -> bool).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+OPS: dict[str, Callable[[Any, Any], Any]] = {
+    "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
+    "==": operator.eq, "!=": operator.ne,
+}
+STATES = {"IDLE": 0, "RUN": 1, "SAFE": 2}
+
+#: signal -> (log field, column or None, scale to the signal's unit, unit, kind)
+SIGNALS: dict[str, tuple[str, int | None, float, str]] = {
+    "t": ("t", None, 1.0, "s"),
+    "q1": ("q", 0, math.degrees(1.0), "deg"), "q2": ("q", 1, math.degrees(1.0), "deg"),
+    "dq1": ("dq", 0, math.degrees(1.0), "deg/s"), "dq2": ("dq", 1, math.degrees(1.0), "deg/s"),
+    "e1": ("e", 0, math.degrees(1.0), "deg"), "e2": ("e", 1, math.degrees(1.0), "deg"),
+    "tau_ext1": ("tau_ext", 0, 1.0, "N.m"), "tau_ext2": ("tau_ext", 1, 1.0, "N.m"),
+    "tau_motor1": ("tau_motor", 0, 1.0, "N.m"), "tau_motor2": ("tau_motor", 1, 1.0, "N.m"),
+    "current1": ("current", 0, 1.0, "A"), "current2": ("current", 1, 1.0, "A"),
+    "duty1": ("duty", 0, 1.0, ""), "duty2": ("duty", 1, 1.0, ""),
+    "f_hat1": ("f_hat", 0, 1.0, "N.m"), "f_hat2": ("f_hat", 1, 1.0, "N.m"),
+    "w": ("w", None, 1.0, ""),
+    "fw_state": ("fw_state", None, 1.0, "state"),
+    "fw_faults": ("fw_faults", None, 1.0, ""),
+}
+UNITS = {"deg": ("deg", 1.0), "rad": ("deg", math.degrees(1.0)), "s": ("s", 1.0), "ms": ("s", 1e-3),
+         "N.m": ("N.m", 1.0), "mN.m": ("N.m", 1e-3), "A": ("A", 1.0), "mA": ("A", 1e-3),
+         "deg/s": ("deg/s", 1.0)}
+
+_RE = re.compile(r"^\s*(\|?)\s*([a-z_0-9]+)\s*(\|?)\s*(<=|>=|==|!=|<|>)\s*"
+                 r"([-+0-9.eE]+|[A-Z]+)\s*([A-Za-z./]*)\s*$")
+
+
+class ConditionError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Condition:
+    text: str
+    signal: str
+    absolute: bool
+    op: str
+    value: float
+
+    def evaluate(self, values: Mapping[str, Any]) -> Any:
+        """``values`` maps signal names to scalars or arrays (in the signals' units)."""
+        x = values[self.signal]
+        if self.absolute:
+            x = np.abs(x)
+        return OPS[self.op](x, self.value)
+
+    def on_log(self, ticks: np.ndarray) -> np.ndarray:
+        return np.asarray(self.evaluate({self.signal: signal_array(ticks, self.signal)}), dtype=bool)
+
+
+def signal_array(ticks: np.ndarray, name: str) -> np.ndarray:
+    field, col, scale, _ = SIGNALS[name]
+    if field == "e":
+        arr = ticks["q"][:, col] - ticks["q_ref"][:, col]
+    else:
+        arr = ticks[field] if col is None else ticks[field][:, col]
+    return np.asarray(arr, dtype=float) * scale
+
+
+def parse_condition(text: str) -> Condition:
+    m = _RE.match(text)
+    if not m:
+        raise ConditionError(f"condition {text!r}: expected SIGNAL OP VALUE, e.g. '|q1| > 10deg' or "
+                             f"'fw_state == SAFE'")
+    bar1, name, bar2, op, raw, unit = m.groups()
+    if bar1 != bar2:
+        raise ConditionError(f"condition {text!r}: unbalanced |…|")
+    if name not in SIGNALS:
+        raise ConditionError(f"condition {text!r}: unknown signal {name!r}; known: {', '.join(SIGNALS)}")
+    own = SIGNALS[name][3]
+    if raw.isalpha():
+        if own != "state" or raw not in STATES:
+            raise ConditionError(f"condition {text!r}: {raw!r} is a firmware state "
+                                 f"({', '.join(STATES)}) and compares only with fw_state")
+        return Condition(text, name, bool(bar1), op, float(STATES[raw]))
+    value = float(raw)
+    if unit:
+        if unit not in UNITS or UNITS[unit][0] != own:
+            raise ConditionError(
+                f"condition {text!r}: unit {unit!r} does not fit {name} (in {own or 'no unit'})")
+        value *= UNITS[unit][1]
+    return Condition(text, name, bool(bar1), op, value)
+
+
+def parse_duration(text: str, what: str = "time") -> float:
+    """'5s', '250ms', '1.5' (s) -> seconds."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(ms|s)?\s*", text)
+    if not m:
+        raise ConditionError(f"{what} {text!r}: expected a time like 5s, 250ms or 1.5")
+    v = float(m.group(1))
+    return v * 1e-3 if m.group(2) == "ms" else v

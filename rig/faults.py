@@ -1,0 +1,323 @@
+"""One fault vocabulary, applied at the layer where the fault really happens.
+
+Grammar (CLI ``--fault``, scenario ``[[faults]] spec``, Python ``parse_fault``)::
+
+    TARGET:KIND[=VALUE][@SCHEDULE]
+    SCHEDULE := START[-STOP][~ON/OFF]        e.g. 5s, 5s-7s, 2s-10s~100ms/300ms
+
+A fault without a schedule is active for the whole run; with ``~ON/OFF``
+it is intermittent (on for ON, off for OFF, from START). In a scenario a
+fault may instead start ``when`` a condition first holds (rig/conditions.py).
+
+- signal, the ADC counts sent to the firmware (pot1 pot2 cur1 cur2): open,
+  short_gnd, short_supply, stuck, offset (counts), gain (x), drift (counts/s),
+  noise (counts rms), intermittent (dropout probability per tick),
+  lost_resolution (bits);
+- actuator, in virtual_device: bridge1/2 fault (output off, DIAG asserted);
+  motor1/2 open (winding open), torque_loss (fraction lost); supply sag (volts);
+- mechanics, in sim: joint1/2 friction (x Coulomb), backlash (deg), locked;
+- link, on the wire: drop (p), burst, corrupt (p), delay (ticks), jitter
+  (ticks), duplicate (p), reorder (p), disconnect, babble (garbage frames/tick);
+- firmware, the process: stall.
+
+``open`` on an ADC channel reads 0 counts: the pot's wiper and the current
+sensor's divider are pulled to ground when their source is gone.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rig.conditions import Condition, ConditionError, parse_duration
+
+ADC_FULL = 4095
+
+#: kind -> (value required?, default, lo, hi, unit)
+_V = tuple[bool, float | None, float | None, float | None, str]
+KINDS: dict[str, dict[str, _V]] = {
+    "signal": {
+        "open": (False, None, None, None, ""), "short_gnd": (False, None, None, None, ""),
+        "short_supply": (False, None, None, None, ""), "stuck": (False, None, None, None, ""),
+        "offset": (True, None, -4095, 4095, "counts"), "gain": (True, None, 0.0, 10.0, "x"),
+        "drift": (True, None, -1e4, 1e4, "counts/s"), "noise": (True, None, 0.0, 1000.0, "counts rms"),
+        "intermittent": (False, 0.5, 0.0, 1.0, "probability"),
+        "lost_resolution": (True, None, 1, 11, "bits"),
+    },
+    "bridge": {"fault": (False, None, None, None, "")},
+    "motor": {"open": (False, None, None, None, ""), "torque_loss": (False, 1.0, 0.0, 1.0, "fraction")},
+    "supply": {"sag": (True, None, 0.0, 24.0, "V")},
+    "joint": {"friction": (True, None, 0.0, 100.0, "x"), "backlash": (True, None, 0.0, 20.0, "deg"),
+              "locked": (False, None, None, None, "")},
+    "link": {"drop": (False, 1.0, 0.0, 1.0, "p"), "burst": (False, None, None, None, ""),
+             "corrupt": (False, 1.0, 0.0, 1.0, "p"), "delay": (True, None, 1, 1000, "ticks"),
+             "jitter": (True, None, 1, 1000, "ticks"), "duplicate": (False, 1.0, 0.0, 1.0, "p"),
+             "reorder": (False, 1.0, 0.0, 1.0, "p"), "disconnect": (False, None, None, None, ""),
+             "babble": (False, 1.0, 1.0, 50.0, "frames/tick")},
+    "firmware": {"stall": (False, None, None, None, "")},
+}
+TARGETS: dict[str, tuple[str, int]] = {
+    "pot1": ("signal", 0), "pot2": ("signal", 1), "cur1": ("signal", 2), "cur2": ("signal", 3),
+    "bridge1": ("bridge", 0), "bridge2": ("bridge", 1), "motor1": ("motor", 0), "motor2": ("motor", 1),
+    "supply": ("supply", 0), "joint1": ("joint", 0), "joint2": ("joint", 1), "link": ("link", 0),
+    "firmware": ("firmware", 0),
+}
+GRAMMAR = "TARGET:KIND[=VALUE][@START[-STOP][~ON/OFF]], e.g. pot1:open@5s or link:drop=0.2@2s-4s"
+
+
+class FaultError(ValueError):
+    """A fault that does not fit the vocabulary; the message names what is wrong."""
+
+
+@dataclass(frozen=True)
+class Schedule:
+    start: float = 0.0
+    stop: float | None = None
+    on: float | None = None
+    off: float | None = None
+    when: Condition | None = None
+
+    def active(self, t: float, triggered_at: float | None) -> bool:
+        start = self.start
+        if self.when is not None:
+            if triggered_at is None:
+                return False
+            start = triggered_at
+        if t < start or (self.stop is not None and t >= self.stop):
+            return False
+        if self.on is not None and self.off is not None:
+            return (t - start) % (self.on + self.off) < self.on
+        return True
+
+
+@dataclass(frozen=True)
+class Fault:
+    target: str
+    kind: str
+    value: float | None
+    schedule: Schedule
+    spec: str
+
+    @property
+    def layer(self) -> str:
+        return TARGETS[self.target][0]
+
+    @property
+    def index(self) -> int:
+        return TARGETS[self.target][1]
+
+
+_SPEC = re.compile(r"^\s*([a-z0-9]+)\s*:\s*([a-z_]+)\s*(?:=\s*([-+0-9.eE]+))?\s*(?:@\s*(.+?))?\s*$")
+
+
+def parse_schedule(text: str) -> Schedule:
+    m = re.fullmatch(r"\s*([^-~]+?)\s*(?:-\s*([^~]+?))?\s*(?:~\s*([^/]+?)\s*/\s*(.+?))?\s*", text)
+    if not m:
+        raise FaultError(f"schedule {text!r}: expected START[-STOP][~ON/OFF], e.g. 5s-7s~100ms/300ms")
+    try:
+        start = parse_duration(m.group(1), "fault start")
+        stop = parse_duration(m.group(2), "fault stop") if m.group(2) else None
+        on = parse_duration(m.group(3), "intermittent on-time") if m.group(3) else None
+        off = parse_duration(m.group(4), "intermittent off-time") if m.group(4) else None
+    except ConditionError as err:
+        raise FaultError(str(err)) from None
+    if stop is not None and stop <= start:
+        raise FaultError(f"schedule {text!r}: stop {stop:g} s is not after start {start:g} s")
+    if on is not None and (on <= 0 or off is None or off <= 0):
+        raise FaultError(f"schedule {text!r}: on and off times must both be > 0")
+    return Schedule(start, stop, on, off)
+
+
+def parse_fault(spec: str, when: Condition | None = None) -> Fault:
+    """Parse ``TARGET:KIND[=VALUE][@SCHEDULE]``; FaultError says what does not fit."""
+    m = _SPEC.match(spec)
+    if not m:
+        raise FaultError(f"fault {spec!r}: expected {GRAMMAR}")
+    target, kind, raw, sched = m.groups()
+    if target not in TARGETS:
+        raise FaultError(f"fault {spec!r}: unknown target {target!r}; known: {', '.join(TARGETS)}")
+    layer = TARGETS[target][0]
+    kinds = KINDS[layer]
+    if kind not in kinds:
+        raise FaultError(f"fault {spec!r}: {target} has no fault {kind!r}; it has: {', '.join(kinds)}")
+    required, default, lo, hi, unit = kinds[kind]
+    if raw is None:
+        if required:
+            raise FaultError(f"fault {spec!r}: {kind} needs a value ({unit}), e.g. {target}:{kind}=1")
+        value = default
+    else:
+        if lo is None:
+            raise FaultError(f"fault {spec!r}: {kind} takes no value")
+        value = float(raw)
+        if not (lo <= value <= (hi if hi is not None else math.inf)):
+            raise FaultError(f"fault {spec!r}: {kind} must be within {lo}..{hi} {unit}, got {value:g}")
+    schedule = parse_schedule(sched) if sched else Schedule()
+    if when is not None:
+        schedule = Schedule(schedule.start, schedule.stop, schedule.on, schedule.off, when)
+    return Fault(target, kind, value, schedule, spec.strip())
+
+
+class FaultSet:
+    """The faults of a run, applied tick by tick (seeded, deterministic).
+
+    The lockstep loop calls ``begin_tick`` once per tick with the live signals
+    (for condition triggers), then ``adc`` on the counts it is about to send,
+    ``link`` on the frame it is about to write; the actuator and mechanics
+    faults act on the device and plant objects directly at their edges.
+    """
+
+    def __init__(self, faults: Sequence[Fault], seed: int) -> None:
+        self.faults = list(faults)
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0xFA17]))
+        self.active = [False] * len(self.faults)
+        self.onset: list[float | None] = [None] * len(self.faults)  # first activation (s)
+        self.triggered: list[float | None] = [None] * len(self.faults)  # 'when' condition time
+        self._stuck: dict[int, int] = {}
+        self._queue: deque[tuple[int, int, bytes]] = deque()  # (release tick, sensor tick, frame)
+        self._held: tuple[int, bytes] | None = None
+        self._last_release = 0
+        self.device: Any = None
+        self.plant: Any = None
+        self.proc: Any = None
+        self.gears: list[Any] = []
+
+    def __bool__(self) -> bool:
+        return bool(self.faults)
+
+    def bind(self, device: Any, plant: Any, proc: Any) -> None:
+        self.device, self.plant, self.proc = device, plant, proc
+
+    # -- per tick -----------------------------------------------------------------
+    def begin_tick(self, k: int, t: float, live: Callable[[], dict[str, float]] | None) -> None:
+        values: dict[str, float] | None = None
+        for i, f in enumerate(self.faults):
+            w = f.schedule.when
+            if w is not None and self.triggered[i] is None:
+                if values is None:
+                    values = live() if live is not None else {}
+                if w.signal in values and bool(w.evaluate(values)):
+                    self.triggered[i] = t
+            on = f.schedule.active(t, self.triggered[i])
+            if on != self.active[i]:
+                self.active[i] = on
+                if on and self.onset[i] is None:
+                    self.onset[i] = t
+                self._edge(i, f, on)
+
+    def _edge(self, i: int, f: Fault, on: bool) -> None:
+        j = f.index
+        if f.layer == "signal" and f.kind == "stuck":
+            self._stuck.pop(i, None)
+        elif f.layer == "bridge":
+            self.device.joints[j].bridge.fault = on
+        elif f.layer == "motor":
+            m = self.device.joints[j].motor
+            if f.kind == "open":
+                m.open_circuit = on
+            else:
+                m.torque_scale = 1.0 - (f.value or 0.0) if on else 1.0
+        elif f.layer == "supply":
+            for hw in self.device.joints:
+                hw.bridge.supply = f.value if on else hw.bridge.params.supply
+        elif f.layer == "joint":
+            if f.kind == "friction":
+                self.plant.set_friction_scale(j, f.value if on else 1.0)
+            elif f.kind == "locked":
+                self.plant.set_locked(j, on)
+            else:
+                self.plant.set_backlash(j, math.radians(f.value or 0.0) if on else 0.0)
+        elif f.layer == "firmware" and self.proc is not None:
+            if on:
+                self.proc.suspend()
+            else:
+                self.proc.resume()
+
+    def adc(self, k: int, t: float, adc: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        out = list(adc)
+        for i, f in enumerate(self.faults):
+            if not self.active[i] or f.layer != "signal":
+                continue
+            c = f.index
+            v = out[c]
+            kind = f.kind
+            if kind in ("open", "short_gnd"):
+                v = 0
+            elif kind == "short_supply":
+                v = ADC_FULL
+            elif kind == "stuck":
+                v = self._stuck.setdefault(i, v)
+            elif kind == "offset":
+                v = v + round(f.value or 0.0)
+            elif kind == "gain":
+                v = round(2048 + (v - 2048) * (f.value or 1.0))
+            elif kind == "drift":
+                v = v + round((f.value or 0.0) * (t - (self.onset[i] or t)))
+            elif kind == "noise":
+                v = v + round(self.rng.normal(0.0, f.value or 0.0))
+            elif kind == "intermittent":
+                if self.rng.random() < (f.value or 0.0):
+                    v = 0
+            elif kind == "lost_resolution":
+                bits = int(f.value or 0)
+                v = (v >> bits) << bits
+            out[c] = 0 if v < 0 else (ADC_FULL if v > ADC_FULL else v)
+        return out[0], out[1], out[2], out[3]
+
+    def link_active(self) -> bool:
+        return any(a and f.layer == "link" for a, f in zip(self.active, self.faults, strict=True))
+
+    def link(self, k: int, sensor: bytes, clock: bytes) -> tuple[bytes, int | None, bool]:
+        """What goes on the wire at tick k: (bytes, tick whose answer is owed or None,
+        SENSOR delivered). ``clock`` is CLOCK(k), sent when a SENSOR is lost."""
+        frame, delivered = sensor, True
+        expect: int | None = k
+        kinds = {f.kind: f for i, f in enumerate(self.faults) if self.active[i] and f.layer == "link"}
+        rng = self.rng
+        if "disconnect" in kinds:
+            return b"", None, False
+        if "burst" in kinds or ("drop" in kinds and rng.random() < (kinds["drop"].value or 0.0)):
+            frame, delivered = clock, False
+        if "corrupt" in kinds and rng.random() < (kinds["corrupt"].value or 0.0):
+            bad = bytearray(frame)
+            pos = int(rng.integers(0, max(1, len(bad) - 1)))
+            bad[pos] ^= int(rng.integers(1, 256))
+            frame, expect = bytes(bad), None
+        delay = 0
+        if "delay" in kinds:
+            delay = int(kinds["delay"].value or 0)
+        elif "jitter" in kinds:
+            delay = int(rng.integers(0, int(kinds["jitter"].value or 0) + 1))
+        if delay or self._queue:
+            release = max(k + delay, self._last_release)
+            self._last_release = release
+            self._queue.append((release, expect if expect is not None else -1, frame))
+            frame, expect = b"", None
+            while self._queue and self._queue[0][0] <= k:
+                _, tick, fr = self._queue.popleft()
+                frame += fr
+                expect = tick if tick >= 0 else None
+        p_reorder = (kinds["reorder"].value or 0.0) if "reorder" in kinds else 0.0
+        if self._held is None and frame and p_reorder and rng.random() < p_reorder:
+            self._held = (expect if expect is not None else -1, frame)
+            return b"", None, delivered
+        if self._held is not None and frame:
+            frame = frame + self._held[1]  # the older frame arrives after the newer one: stale
+            self._held = None
+        if "duplicate" in kinds and frame and rng.random() < (kinds["duplicate"].value or 0.0):
+            frame = frame + frame
+        if "babble" in kinds:
+            n = int(kinds["babble"].value or 1)
+            garbage = b"".join(bytes(rng.integers(1, 256, size=8, dtype=np.uint8)) + b"\x00"
+                               for _ in range(n))
+            frame = garbage + frame
+        return frame, expect, delivered
+
+    def describe(self) -> list[dict[str, Any]]:
+        return [{"spec": f.spec, "layer": f.layer, "onset_s": self.onset[i]}
+                for i, f in enumerate(self.faults)]
