@@ -11,6 +11,7 @@ from typing import Any
 
 from firmware_link import LinkError
 from rig.errors import RigError
+from rig.faults import FaultError, parse_fault
 from rig.scenario import DEFAULT_SCENARIO, list_scenarios, load_scenario
 from virtual_device import ProfileError
 
@@ -57,7 +58,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.json:
         err.write(f"rig: {sc.name} — {sc.description}\n  {sc.duration:g} s, seed {sc.seed}, "
                   f"link {args.link}, firmware {args.firmware or 'native'}\n")
-    run = Run(sc, out, firmware=args.firmware, link=args.link, gui=args.gui,
+    faults = [parse_fault(f) for f in args.fault]
+    run = Run(sc, out, firmware=args.firmware, link=args.link, gui=args.gui, faults=faults,
               on_progress=None if args.json else _progress_printer(err))
     res = run.execute()
     figures: list[str] = []
@@ -75,8 +77,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         err.write(f"rig: error: {res.error}\n")
         return 130 if res.interrupted else 1
     if res.passed is False:
-        err.write(f"rig: FAIL: RMSE {_fmt_pair(d['rmse_deg'])} deg exceeds the scenario's "
-                  f"max_rmse_deg = {sc.max_rmse_deg}\n")
+        if sc.max_rmse_deg is not None and max(d["rmse_deg"]) > sc.max_rmse_deg:
+            err.write(f"rig: FAIL: RMSE {_fmt_pair(d['rmse_deg'])} deg exceeds the scenario's "
+                      f"max_rmse_deg = {sc.max_rmse_deg}\n")
+        for c in res.criteria:
+            if not c["passed"]:
+                err.write(f"rig: FAIL: {c['name']}: {c.get('value')} {c.get('unit', '')} "
+                          f"{c.get('why', '')}\n")
         return 1
     return 0
 
@@ -98,6 +105,7 @@ def _summary(d: dict[str, Any]) -> None:
                             f"drops {link.get('drops', 0)}"),
         ("round trip", f"p50 {rtt.get('p50', 0):.0f} us, p99 {rtt.get('p99', 0):.0f} us" if rtt else "-"),
         ("firmware", f"{d['firmware_version'] or '?'}, {d['firmware_exit_text']}"),
+        ("faults", ", ".join(f["spec"] for f in d.get("faults", [])) or "none"),
         ("pass", {True: "yes", False: "NO", None: "(no criteria)"}[d["passed"]]),
         ("log", d["log"]),
     ]
@@ -164,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     r.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     r.add_argument("--gui", action="store_true", help="show PyBullet's GUI")
+    r.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, TARGET:KIND[=VALUE][@START[-STOP][~ON/OFF]], e.g. pot1:open@5s "
+                        "(repeatable; see rig/faults.py)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     r.set_defaults(func=cmd_run)
@@ -198,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(name)s: %(message)s")
     try:
         return int(args.func(args))
-    except (RigError, LinkError, ProfileError) as err:
+    except (RigError, LinkError, ProfileError, FaultError) as err:
         print(f"rig: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,8 @@ class RunResult:
     interrupted: bool = False
     passed: bool | None = None
     loop_seconds: float = 0.0
+    criteria: list[dict[str, Any]] = field(default_factory=list)
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -67,6 +69,8 @@ class RunResult:
             "error": self.error,
             "interrupted": self.interrupted,
             "passed": self.passed,
+            "criteria": self.criteria,
+            "faults": self.faults,
         }
         d.update(self.metrics)
         return d
@@ -251,12 +255,19 @@ class Run:
         passed = None
         if sc.max_rmse_deg is not None and metrics.get("rmse_deg"):
             passed = error is None and max(metrics["rmse_deg"]) <= sc.max_rmse_deg
+        criteria: list[dict[str, Any]] = []
+        if sc.criteria and log_path.exists():
+            onsets = self.fault_set.onset if self.fault_set else []
+            criteria = [c.evaluate(lg.ticks, onsets) for c in sc.criteria]
+            ok = all(c["passed"] for c in criteria) and error is None
+            passed = ok if passed is None else (passed and ok)
         return RunResult(
             scenario=sc.name, ticks=ticks_done, sim_seconds=ticks_done * dt, wall_seconds=wall,
             log=log_path, out_dir=self.out_dir, metrics=metrics,
             link=link.stats.as_dict() if link else {}, firmware_exit=code,
             firmware_exit_text=describe_exit(code), firmware_stderr=stderr, firmware=fid,
             error=error, interrupted=interrupted, passed=passed, loop_seconds=self.loop_seconds,
+            criteria=criteria, faults=self.fault_set.describe() if self.fault_set else [],
         )
 
     def _loop(self, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,

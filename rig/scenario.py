@@ -17,6 +17,7 @@ from typing import Any
 
 from firmware_link.catalogue import load_catalogue
 from rig.conditions import ConditionError, parse_condition
+from rig.criteria import Criterion, CriterionError, parse_criterion
 from rig.errors import ScenarioError
 from rig.faults import GRAMMAR, Fault, FaultError, parse_fault
 from rig.presets import CONTROLLERS, PRESETS, preset_params
@@ -81,6 +82,7 @@ class Scenario:
     initial_q_deg: tuple[float, float]
     max_rmse_deg: float | None
     faults: list[Fault] = field(default_factory=list)
+    criteria: list[Criterion] = field(default_factory=list)
 
     @property
     def ticks(self) -> int:
@@ -173,7 +175,8 @@ FIXTURE_TYPES = {
     "patient_push": ("stiffness", "start", "rise", "hold", "fall", "attachment"),
 }
 FIXTURE_REQUIRED = {"patient_push": ("stiffness", "start", "rise", "hold", "fall")}
-SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "faults", "initial", "pass")
+SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "faults", "initial", "pass",
+            "criteria")
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -305,6 +308,18 @@ def load_scenario(path: str | Path) -> Scenario:
         except (FaultError, ConditionError) as err:
             raise ScenarioError(f"{p}: faults[{i}]: {err}") from None
 
+    criteria: list[Criterion] = []
+    raw_crit = data.get("criteria", [])
+    if not isinstance(raw_crit, list):
+        raise ScenarioError(f"{p}: criteria: expected an array of tables [[criteria]]")
+    for i, ct in enumerate(raw_crit):
+        if not isinstance(ct, dict):
+            raise ScenarioError(f"{p}: criteria[{i}]: expected a table")
+        try:
+            criteria.append(parse_criterion(ct, i, len(faults)))
+        except CriterionError as err:
+            raise ScenarioError(f"{p}: criteria[{i}]: {err}") from None
+
     ini = _Reader(p, "initial", data.get("initial", {}))
     q0 = ini.pair("q_deg", [0.0, 0.0])
     ini.done()
@@ -320,6 +335,7 @@ def load_scenario(path: str | Path) -> Scenario:
         profile=profile, tick_rate_hz=rate, firmware=fw, controller=ctl, steepness=steep,
         waypoints=wps, shape=shape, fixtures=fixtures, initial_q_deg=q0,
         max_rmse_deg=float(max_rmse) if max_rmse is not None else None, faults=faults,
+        criteria=criteria,
     )
 
 

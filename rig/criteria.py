@@ -1,0 +1,158 @@
+"""Pass criteria: assertions over a run's recorded signals.
+
+In a scenario, each ``[[criteria]]`` table is one of
+
+    { name = "…", max = "|tau_ext1|", window = "2s-9s", below = 0.2 }    # also min, rms; above
+    { name = "…", after = "fault 0", expect = "fw_state == SAFE", within = "10ms" }
+
+A statistic criterion takes max, min or rms of a signal (rig/conditions.py
+names; |x| for the absolute value) over a window (default: the whole run) and
+compares it with ``below`` and/or ``above`` (in the signal's unit). A
+reaction criterion measures the time from the moment ``after`` first holds —
+a condition, or ``fault N`` for the onset of the scenario's N-th fault — to
+the first tick at which ``expect`` holds, and passes when that is at most
+``within``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rig.conditions import SIGNALS, Condition, ConditionError, parse_condition, parse_duration, signal_array
+
+
+class CriterionError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class StatCriterion:
+    name: str
+    stat: str  # max, min, rms
+    signal: str
+    absolute: bool
+    window: tuple[float, float | None]
+    below: float | None
+    above: float | None
+
+    def evaluate(self, ticks: np.ndarray, onsets: list[float | None]) -> dict[str, Any]:
+        t = ticks["t"]
+        lo, hi = self.window
+        sel = (t >= lo) & (t <= (hi if hi is not None else np.inf))
+        x = signal_array(ticks, self.signal)[sel]
+        if self.absolute:
+            x = np.abs(x)
+        if len(x) == 0:
+            return {"name": self.name, "value": None, "passed": False, "why": "the window holds no tick"}
+        if self.stat == "max":
+            value = float(np.max(x))
+        elif self.stat == "min":
+            value = float(np.min(x))
+        else:
+            value = float(np.sqrt(np.mean(x**2)))
+        ok = (self.below is None or value < self.below) and (self.above is None or value > self.above)
+        return {"name": self.name, "value": value, "below": self.below, "above": self.above, "passed": ok,
+                "unit": SIGNALS[self.signal][3]}
+
+
+@dataclass(frozen=True)
+class ReactionCriterion:
+    name: str
+    after: Condition | int  # a condition, or the index of a fault
+    expect: Condition
+    within: float  # s
+
+    def evaluate(self, ticks: np.ndarray, onsets: list[float | None]) -> dict[str, Any]:
+        ms = measure_reaction(ticks, self.after, self.expect, onsets)
+        base = {"name": self.name, "deadline_ms": self.within * 1e3}
+        if ms is None:
+            return base | {"value": None, "passed": False, "why": "the trigger or the reaction never came"}
+        return base | {"value": ms, "unit": "ms", "passed": ms <= self.within * 1e3 + 1e-9}
+
+
+def measure_reaction(ticks: np.ndarray, after: Condition | int, expect: Condition,
+                     onsets: list[float | None]) -> float | None:
+    """Milliseconds from the trigger to the first tick at or after it where ``expect`` holds."""
+    t = ticks["t"]
+    if isinstance(after, int):
+        if after >= len(onsets) or onsets[after] is None:
+            return None
+        t0 = float(onsets[after])  # type: ignore[arg-type]
+    else:
+        hit = np.flatnonzero(after.on_log(ticks))
+        if not len(hit):
+            return None
+        t0 = float(t[hit[0]])
+    ok = expect.on_log(ticks) & (t >= t0 - 1e-12)
+    idx = np.flatnonzero(ok)
+    return float((t[idx[0]] - t0) * 1e3) if len(idx) else None
+
+
+Criterion = StatCriterion | ReactionCriterion
+
+
+def _window(text: str) -> tuple[float, float | None]:
+    m = re.fullmatch(r"\s*([^-]+?)\s*(?:-\s*(.+?))?\s*", text)
+    if not m:
+        raise CriterionError(f"window {text!r}: expected START[-STOP], e.g. 2s-9s")
+    lo = parse_duration(m.group(1), "window start")
+    hi = parse_duration(m.group(2), "window stop") if m.group(2) else None
+    if hi is not None and hi <= lo:
+        raise CriterionError(f"window {text!r}: stop is not after start")
+    return lo, hi
+
+
+def parse_criterion(table: dict[str, Any], index: int, n_faults: int) -> Criterion:
+    """Build a criterion from its scenario table; CriterionError names the key."""
+    name = str(table.get("name", f"criterion {index}"))
+    stats = [k for k in ("max", "min", "rms") if k in table]
+    try:
+        if stats:
+            allowed = {"name", stats[0], "window", "below", "above"}
+            _check_keys(table, allowed)
+            if len(stats) > 1:
+                raise CriterionError(f"takes one of max, min, rms, got {', '.join(stats)}")
+            raw = str(table[stats[0]]).strip()
+            absolute = raw.startswith("|") and raw.endswith("|")
+            sig = raw.strip("|").strip()
+            if sig not in SIGNALS:
+                raise CriterionError(f"{stats[0]}: unknown signal {sig!r}; known: {', '.join(SIGNALS)}")
+            below, above = table.get("below"), table.get("above")
+            if below is None and above is None:
+                raise CriterionError("needs below = NUMBER and/or above = NUMBER")
+            for key, v in (("below", below), ("above", above)):
+                if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+                    raise CriterionError(f"{key}: expected a number, got {v!r}")
+            window = _window(str(table["window"])) if "window" in table else (0.0, None)
+            return StatCriterion(name, stats[0], sig, absolute, window,
+                                 None if below is None else float(below),
+                                 None if above is None else float(above))
+        if "expect" in table:
+            _check_keys(table, {"name", "after", "expect", "within"})
+            for key in ("after", "within"):
+                if key not in table:
+                    raise CriterionError(f"a reaction criterion needs {key}")
+            after_text = str(table["after"]).strip()
+            m = re.fullmatch(r"fault\s+(\d+)", after_text)
+            if m:
+                idx = int(m.group(1))
+                if idx >= n_faults:
+                    raise CriterionError(f"after: there is no fault {idx} (the scenario has {n_faults})")
+                after: Condition | int = idx
+            else:
+                after = parse_condition(after_text)
+            return ReactionCriterion(name, after, parse_condition(str(table["expect"])),
+                                     parse_duration(str(table["within"]), "within"))
+    except ConditionError as err:
+        raise CriterionError(str(err)) from None
+    raise CriterionError("expected a statistic (max/min/rms = SIGNAL) or a reaction (after, expect, within)")
+
+
+def _check_keys(table: dict[str, Any], allowed: set[str]) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        raise CriterionError(f"unknown key {extra[0]!r}; known here: {', '.join(sorted(allowed))}")
