@@ -155,6 +155,25 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_verify_safety(args: argparse.Namespace) -> int:
+    from rig.safety import DOC, verify, write_document
+
+    results = verify(Path(args.out), seed=args.seed, firmware=args.firmware, only=args.sr,
+                     progress=not args.json)
+    if args.sr is None:
+        write_document(results, Path(args.doc) if args.doc else DOC, seed=args.seed)
+    if args.json:
+        keys = ("sr", "fault", "reaction_ms", "deadline_ms", "passed")
+        print(json.dumps({"results": [{k: r[k] for k in keys} for r in results]}, indent=2))
+    else:
+        print(f"{'SR':<5} {'fault':<44} {'reaction':>9} {'deadline':>9}  pass")
+        for r in results:
+            react = "-" if r["reaction_ms"] is None else f"{r['reaction_ms']:.0f} ms"
+            print(f"{r['sr']:<5} {r['fault']:<44} {react:>9} {r['deadline_ms']:>6g} ms  "
+                  f"{'yes' if r['passed'] else 'NO'}" + (f"  ({r['error']})" if r.get("error") else ""))
+    return 0 if all(r["passed"] for r in results) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rig",
                                  description="Hardware-in-the-loop rig for the orthosis firmware.")
@@ -194,6 +213,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--firmware", default=None)
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=cmd_reproduce)
+
+    vs = sub.add_parser("verify-safety", help="one scenario per safety requirement; docs/safety.md")
+    vs.add_argument("--out", default="runs/verify-safety")
+    vs.add_argument("--seed", type=int, default=1, help="seeds the hazards' onset times")
+    vs.add_argument("--sr", default=None,
+                    help="only this requirement, e.g. SR-4 (the document is not written)")
+    vs.add_argument("--doc", default=None, help="the document to write (default docs/safety.md)")
+    vs.add_argument("--firmware", default=None)
+    vs.add_argument("--json", action="store_true")
+    vs.set_defaults(func=cmd_verify_safety)
 
     b = sub.add_parser("bench", help="real-time factor, per-stage cost and the floor")
     b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")

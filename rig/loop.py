@@ -26,7 +26,7 @@ from rig.processes import FirmwareProcess, describe_exit, resolve_firmware
 from rig.recorder import Recorder, read_log
 from rig.scenario import Scenario
 from rig.trajectory import SigmoidTrajectory
-from sim import PatientPush, Plant, SpringPhantom
+from sim import PatientForce, PatientPush, Plant, SpringPhantom
 from sim.fixtures import Fixture
 from sim.urdf import nominal_model
 from virtual_device import Profile, VirtualDevice, load_profile
@@ -94,6 +94,17 @@ def build_fixtures(sc: Scenario, profile: Profile) -> list[Fixture]:
                 hold=fx.params["hold"], fall=fx.params["fall"],
                 local_point=fx.params.get("attachment", (0.0, 0.0, centre)),
             ))
+        elif fx.type == "patient_force":
+            centre = (profile.number("geometry.head_com_height")
+                      - profile.number("geometry.q2_axis_height"))
+            extra = {k: v for k, v in fx.params.items()
+                     if k not in ("profile", "amplitude", "direction", "attachment")}
+            if "count" in extra:
+                extra["count"] = int(extra["count"])
+            out.append(PatientForce(
+                fx.params["profile"], fx.params["amplitude"], fx.params.get("direction", (0.0, 1.0, 0.0)),
+                fx.params.get("attachment", (0.0, 0.0, centre)), seed=sc.seed,
+                dt=1.0 / sc.tick_rate_hz, **extra))
     return out
 
 

@@ -21,6 +21,7 @@ from rig.criteria import Criterion, CriterionError, parse_criterion
 from rig.errors import ScenarioError
 from rig.faults import GRAMMAR, Fault, FaultError, parse_fault
 from rig.presets import CONTROLLERS, PRESETS, preset_params
+from sim.fixtures import PROFILES
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "lateral_bending.toml"
@@ -173,8 +174,12 @@ FIXTURE_TYPES = {
     "spring_phantom": ("stiffness", "rest_length", "anchor", "attachment"),
     # seed-1 Fig. 8-9 pushes: required keys below, attachment defaults to the head's centre
     "patient_push": ("stiffness", "start", "rise", "hold", "fall", "attachment"),
+    # scripted patient forces (sim/fixtures.py PatientForce)
+    "patient_force": ("profile", "amplitude", "direction", "start", "duration", "rise", "hold", "fall",
+                      "frequency", "count", "period", "width", "tau", "attachment"),
 }
-FIXTURE_REQUIRED = {"patient_push": ("stiffness", "start", "rise", "hold", "fall")}
+FIXTURE_REQUIRED = {"patient_push": ("stiffness", "start", "rise", "hold", "fall"),
+                    "patient_force": ("profile", "amplitude")}
 SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "faults", "initial", "pass",
             "criteria")
 
@@ -276,7 +281,9 @@ def load_scenario(path: str | Path) -> Scenario:
         kind = r.string("type", _REQUIRED, tuple(FIXTURE_TYPES))
         params: dict[str, Any] = {}
         for key in FIXTURE_TYPES[kind]:
-            if key in ("anchor", "attachment"):
+            if key == "profile":
+                params[key] = r.string("profile", _REQUIRED, PROFILES)
+            elif key in ("anchor", "attachment", "direction"):
                 if key in fx:
                     v = r.get(key, None, lambda v: isinstance(v, list) and len(v) == 3
                               and all(isinstance(x, int | float) for x in v), "a list of 3 numbers (m)")
@@ -284,7 +291,7 @@ def load_scenario(path: str | Path) -> Scenario:
                 else:
                     r.used.add(key)
             elif key in fx:
-                params[key] = r.number(key, None, lo=0.0)
+                params[key] = r.number(key, None, lo=None if key == "amplitude" else 0.0)
             elif key in FIXTURE_REQUIRED.get(kind, ()):
                 raise ScenarioError(f"{p}: fixtures[{i}].{key}: missing; a {kind} needs "
                                     f"{', '.join(FIXTURE_REQUIRED[kind])}")

@@ -1,6 +1,6 @@
 """The physics of the rig: PyBullet, and nothing outside this package calls it."""
 
-from sim.fixtures import Fixture, PatientPush, SpringPhantom
+from sim.fixtures import Fixture, PatientForce, PatientPush, SpringPhantom
 from sim.plant import GroundTruth, Plant
 
-__all__ = ["Fixture", "GroundTruth", "PatientPush", "Plant", "SpringPhantom"]
+__all__ = ["Fixture", "GroundTruth", "PatientForce", "PatientPush", "Plant", "SpringPhantom"]

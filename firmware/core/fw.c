@@ -636,15 +636,18 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
                             (uint16_t)(FW_FAULT_POT1 << j));
             check_plausible(fw, 2 + j, fabsf(amps) > fw->p.current_max_a,
                             (uint16_t)(FW_FAULT_CUR1 << j));
-            /* SR-2 sustained overcurrent: |I| above the limit for overcurrent_ms */
+            /* SR-2 sustained overcurrent: |I| above the limit for overcurrent_ms. An
+             * up/down count, so that one noisy sample below the limit (the sensor's
+             * 12 mA counts and its noise) does not restart the timer: a reset-on-dip
+             * counter measured 300 ms instead of 200 on the rig (docs/safety.md) */
             if (fabsf(amps) > fw->p.overcurrent_a) {
                 fw->overcurrent_ticks[j]++;
                 if ((float)fw->overcurrent_ticks[j] * 1000.0f / (float)fw->tick_rate_hz >=
                     fw->p.overcurrent_ms) {
                     enter_safe(fw, FW_FAULT_OVERCURRENT);
                 }
-            } else {
-                fw->overcurrent_ticks[j] = 0u;
+            } else if (fw->overcurrent_ticks[j] > 0u) {
+                fw->overcurrent_ticks[j]--;
             }
             /* SR-5 joint beyond its software limit (a plausible reading, else SR-1 acts) */
             if (c > margin && c < (float)FW_ADC_MAX - margin) {
