@@ -109,7 +109,8 @@ class _Reader:
         self.used.add(key)
         if key not in self.table:
             if default is _REQUIRED:
-                raise ScenarioError(f"{self.path}: {self.where}.{key}: missing; expected {expected}")
+                present = f" (the table has: {', '.join(self.table)})" if self.table else ""
+                raise ScenarioError(f"{self.path}: {self.where}.{key}: missing; expected {expected}{present}")
             return default
         v = self.table[key]
         if not check(v):

@@ -59,6 +59,18 @@ def test_scenario_by_name() -> None:
         (lambda t: t.replace("max_rmse_deg = 1.0", "max_rmse_deg = true"), r"pass\.max_rmse_deg"),
         (lambda t: t.replace("link_timeout_ms = 50", "link_timeout_ms = 5.5"),
          r"firmware\.link_timeout_ms: expected an integer"),
+        (lambda t: t + '\n[[faults]]\nspec = "pot1:melt@2s"\n', r"faults\[0\]: .*pot1 has no fault 'melt'"),
+        (lambda t: t + '\n[[faults]]\nspec = "pot1:open@2x"\n', r"faults\[0\]: .*expected a time like 5s"),
+        (lambda t: t + '\n[[faults]]\nspec = "pot1:open"\nwhen = "q1 >> 3"\n',
+         r"faults\[0\]: condition 'q1 >> 3'"),
+        (lambda t: t + '\n[[faults]]\nsepc = "pot1:open"\n',
+         r"faults\[0\]\.spec: missing; expected a string \(the table has: sepc\)"),
+        (lambda t: t + '\n[[criteria]]\nmax = "|q9|"\nbelow = 1\n', r"criteria\[0\]: max: unknown signal"),
+        (lambda t: t + '\n[[criteria]]\nafter = "fault 3"\nexpect = "fw_state == SAFE"\nwithin = "5ms"\n',
+         r"criteria\[0\]: after: there is no fault 3"),
+        (lambda t: t + '\n[[criteria]]\nmax = "q1"\n', r"criteria\[0\]: needs below"),
+        (lambda t: t + '\n[[fixtures]]\ntype = "patient_force"\nprofile = "wobble"\namplitude = 1\n',
+         r"fixtures\[1\]\.profile: expected one of 'step'"),
     ],
 )
 def test_malformed_scenarios(tmp_path: Path, edit, match: str) -> None:  # type: ignore[no-untyped-def]
