@@ -217,6 +217,10 @@ def test_link_faults_shape_what_goes_on_the_wire() -> None:
 @pytest.mark.parametrize(("spec", "check"), [
     # delay: the commands that drive the plant answer ticks 5 older
     ("link:delay=5@1s-2s", lambda t, r: np.all(t["cmd_tick"][1010:1990] == np.arange(1009, 1989) - 5)),
+    # jitter: each frame 0..4 ticks late, never out of order
+    ("link:jitter=4@1s-2s", lambda t, r: np.all(np.diff(t["cmd_tick"][1010:1990]) >= 0)
+     and np.all((np.arange(1009, 1989) - t["cmd_tick"][1010:1990]) <= 5)
+     and len(set((np.arange(1009, 1989) - t["cmd_tick"][1010:1990]).tolist())) > 2),
     # duplicates are recognised: one answer per tick, nothing late, nothing bad
     ("link:duplicate=1@1s-2s", lambda t, r: r.link["late"] == 0 and t["fw_bad_frames"][-1] == 0
      and np.all(t["cmd_tick"][1001:2000] == np.arange(1000, 1999))),
@@ -279,3 +283,17 @@ def test_patient_force_profiles(profile: str) -> None:
     if profile == "ou":  # seeded
         g = PatientForce(profile, 2.0, (0.0, 1.0, 0.0), (0.0, 0.0, 0.06), start=1.0, duration=2.0, seed=4)
         assert [g.force((0, 0, 0), x)[1] for x in t[:1500]] == list(fy[:1500])
+
+
+def test_killing_the_firmware_under_a_fault(asan_firmware: Path, tmp_path: Path) -> None:
+    from tests.conftest import firmware_processes
+
+    sc = load_scenario(DEFAULT_SCENARIO)
+    sc.duration = 3.0
+    run = Run(sc, tmp_path, firmware=asan_firmware, faults=[parse_fault("link:jitter=3@0.5s")],
+              firmware_actions=[(1.2, lambda p: p.proc.kill())])
+    res = run.execute()
+    assert res.error is not None and "SIGKILL" in res.error
+    lg = read_log(res.log)
+    assert lg.complete and lg.events[-1]["reason"] == "firmware_exited" and len(lg) >= 1195
+    assert run.proc is not None and run.proc.pid not in {p for p, _ in firmware_processes()}
