@@ -184,14 +184,21 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
               "| --- | --- | --- | --- | --- | --- |"]
     for res in results:
         react = "–" if res["reaction_ms"] is None else f"{res['reaction_ms']:.0f}"
-        lines.append(f"| {res['sr']} | `{res['fault']}` | {res['onset_s']:.3f} | {react} | "
+        injected = res["fault"].replace("|", "\\|")
+        lines.append(f"| {res['sr']} | `{injected}` | {res['onset_s']:.3f} | {react} | "
                      f"{res['deadline_ms']:g} | {'yes' if res['passed'] else '**NO**'} |")
-    lines += ["", "Deadlines: SR-1 is the 3-sample debounce plus the link tick; SR-2 the 200 ms",
-              "overcurrent time; SR-4 the 50 ms link timeout (counted in simulated ticks in lockstep,",
-              "docs/protocol.md); SR-5 allows for the potentiometer's bow nonlinearity (1 % of full",
-              "scale), which makes the firmware see 40° about 0.2° late, 20 ms at the slow end of the",
-              "SR-2 runs with SR-6 off, since a locked joint looks like a patient",
-              "pushing back to the momentum observer and SR-6 would react first; SR-6 the observer's 20 ms",
-              "time constant plus the 20 ms debounce; SR-7 the corrupted burst itself (12 frames here):",
-              "the firmware is safe from the 10th bad frame but can only say so on the first good one.", ""]
+    lines += ["", "Deadlines and how they are timed:", "",
+              "- SR-1: the 3-sample debounce plus the link's tick.",
+              "- SR-2: the 200 ms overcurrent time, timed from when the true current stays above 0.63 A",
+              "  (the 0.6 A threshold plus the current sensor's 12 mA counts and its floor). The run has",
+              "  SR-6 off: a locked joint looks like a patient pushing back to the momentum observer, and",
+              "  SR-6 would react first.",
+              "- SR-4: the 50 ms link timeout, counted in simulated ticks in lockstep (docs/protocol.md).",
+              "- SR-5: timed from the true angle crossing 40°; the potentiometer's bow nonlinearity (1 % of",
+              "  full scale) makes the firmware see the limit about 0.2° late, up to 20 ms at the slow end",
+              "  of the sigmoid approach.",
+              "- SR-6: timed from the true interaction torque crossing 0.25 N·m; the observer's 20 ms time",
+              "  constant plus the 20 ms debounce.",
+              "- SR-7: the corrupted burst itself (12 frames here): the firmware is safe from the 10th bad",
+              "  frame but can only say so on the first good one.", ""]
     path.write_text("\n".join(lines))
