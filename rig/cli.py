@@ -174,6 +174,20 @@ def cmd_verify_safety(args: argparse.Namespace) -> int:
     return 0 if all(r["passed"] for r in results) else 1
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from rig.report import report_logs
+
+    target = Path(args.target)
+    if not target.exists():
+        raise RigError(f"{target}: no such log or directory")
+    try:
+        path = report_logs(target)
+    except FileNotFoundError as err:
+        raise RigError(str(err)) from None
+    print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rig",
                                  description="Hardware-in-the-loop rig for the orthosis firmware.")
@@ -223,6 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
     vs.add_argument("--firmware", default=None)
     vs.add_argument("--json", action="store_true")
     vs.set_defaults(func=cmd_verify_safety)
+
+    rep = sub.add_parser("report", help="figures and an HTML report from logs after the fact")
+    rep.add_argument("target", help="a run.mcap log, or a directory searched for logs")
+    rep.set_defaults(func=cmd_report)
 
     b = sub.add_parser("bench", help="real-time factor, per-stage cost and the floor")
     b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")

@@ -1,0 +1,77 @@
+"""The pytest plugin, used the way a user would: test files outside tests/, in a subprocess."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.firmware
+
+
+def pytest_in(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *args],
+                          cwd=cwd, capture_output=True, text=True, check=False)
+
+
+def test_example_suite_outside_tests_runs_green(asan_firmware: Path, tmp_path: Path) -> None:
+    junit = tmp_path / "junit.xml"
+    res = pytest_in(tmp_path, str(ROOT / "examples" / "test_my_orthosis.py"), "-q",
+                    "--hil-firmware", str(asan_firmware), "--hil-report", str(tmp_path / "report"),
+                    f"--junitxml={junit}", "-o", "junit_family=xunit1")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "3 passed" in res.stdout
+    report = (tmp_path / "report" / "report.html").read_text()
+    assert report.count("— passed") == 3 and "angles.png" in report
+    case = next(c for c in ET.parse(junit).iter("testcase")
+                if c.get("name") == "test_the_default_therapy_tracks")
+    props = {p.get("name"): p.get("value") for p in case.iter("property")}
+    assert float(props["run1_rmse_deg_q1"]) < 1.0 and props["run1_log"].endswith("run.mcap")
+
+
+FAILING = '''
+def test_deliberately_failing(hil):
+    result = hil.run("lateral_bending", duration=3.0)
+    result.assert_max("|q1|", below=5.0)   # the therapy goes to 20 deg: this fails
+'''
+
+
+def test_failing_test_report_shows_the_failing_signal(asan_firmware: Path, tmp_path: Path) -> None:
+    (tmp_path / "test_failing.py").write_text(FAILING)
+    res = pytest_in(tmp_path, "test_failing.py", "-q", "--hil-firmware", str(asan_firmware),
+                    "--hil-report", str(tmp_path / "report"))
+    assert res.returncode == 1
+    assert "|q1| reached" in res.stdout and "expected below 5" in res.stdout
+    report = (tmp_path / "report" / "report.html").read_text()
+    assert "— failed" in report and "The failing signal" in report
+    m = re.search(r'src="([^"]*failure_1\.png)"', report)
+    assert m is not None
+    assert (tmp_path / "report" / m.group(1)).is_file()
+
+
+def test_the_docs_snippet_runs(asan_firmware: Path, tmp_path: Path) -> None:
+    text = (ROOT / "docs" / "first-hil-test.md").read_text()
+    snippet = re.search(r"```python\n(.*?)```", text, re.S)
+    assert snippet is not None
+    (tmp_path / "test_first.py").write_text(snippet.group(1))
+    res = pytest_in(tmp_path, "test_first.py", "-q", "--hil-firmware", str(asan_firmware))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert (tmp_path / "hil-report" / "report.html").is_file()
+
+
+def test_rig_report_renders_logs_after_the_fact(asan_firmware: Path, tmp_path: Path) -> None:
+    from rig import Run, load_scenario
+    from rig.cli import main
+
+    sc = load_scenario("lateral_bending")
+    sc.duration = 1.0
+    Run(sc, tmp_path / "a", firmware=asan_firmware).execute()
+    assert main(["report", str(tmp_path)]) == 0
+    html = (tmp_path / "report.html").read_text()
+    assert "a/run.mcap" in html and (tmp_path / "a" / "angles.png").is_file()
+    assert main(["report", str(tmp_path / "nothing-here")]) == 2
