@@ -188,6 +188,45 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from rig.validate_estimator import estimate_log_summary
+
+    log = Path(args.log)
+    if not log.is_file():
+        raise RigError(f"{log}: no such log")
+    out = estimate_log_summary(log)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{out['log']}: {out['ticks']} ticks; estimates written beside it (.estimates.npz)")
+        for name, per_joint in out["estimators"].items():
+            j1, j2 = per_joint
+            print(f"  {name:<10} RMSE q1 / q2 {j1['rmse_nm'] * 1e3:7.2f} / {j2['rmse_nm'] * 1e3:7.2f} mN.m, "
+                  f"max error {j1['max_err_nm'] * 1e3:.1f} mN.m")
+    return 0
+
+
+def cmd_validate_estimator(args: argparse.Namespace) -> int:
+    from rig.validate_estimator import DOC, validate
+
+    rows = validate(Path(args.out), Path(args.doc) if args.doc else DOC, firmware=args.firmware,
+                    seeds=args.seeds, only=args.case, progress=not args.json)
+    if args.json:
+        keys = ("name", "estimator", "rmse_nm", "rmse_pct", "max_err_nm", "bias_nm", "rise90_ms", "anees",
+                "anees_bounds", "anis", "anis_bounds")
+        print(json.dumps({"cases": [{k: r[k] for k in keys} for r in rows]}, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['name']:<18} {r['estimator']:<10} RMSE {r['rmse_nm'] * 1e3:7.2f} mN.m "
+                  f"({_pct(r['rmse_pct'])}), max {r['max_err_nm'] * 1e3:6.1f} mN.m"
+                  + (f", ANEES {r['anees']:.2f}, ANIS {r['anis']:.3f}" if r["anees"] is not None else ""))
+    return 0
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{v:.1f} %"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rig",
                                  description="Hardware-in-the-loop rig for the orthosis firmware.")
@@ -241,6 +280,20 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="figures and an HTML report from logs after the fact")
     rep.add_argument("target", help="a run.mcap log, or a directory searched for logs")
     rep.set_defaults(func=cmd_report)
+
+    es = sub.add_parser("estimate", help="run the interaction-torque estimators on a recorded log")
+    es.add_argument("log")
+    es.add_argument("--json", action="store_true")
+    es.set_defaults(func=cmd_estimate)
+
+    ve = sub.add_parser("validate-estimator", help="estimators against ground truth; docs/estimator.md")
+    ve.add_argument("--out", default="runs/validate-estimator")
+    ve.add_argument("--doc", default=None)
+    ve.add_argument("--seeds", type=int, default=50, help="Monte-Carlo noise seeds for NEES/NIS")
+    ve.add_argument("--case", default=None, help="only this case (the document then covers it alone)")
+    ve.add_argument("--firmware", default=None)
+    ve.add_argument("--json", action="store_true")
+    ve.set_defaults(func=cmd_validate_estimator)
 
     b = sub.add_parser("bench", help="real-time factor, per-stage cost and the floor")
     b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
