@@ -354,3 +354,41 @@ def kf_params_for(dm: DeviceModel, cal: dict[str, float], dt: float, q_tau: floa
     return [
         default_params(dm.model.m[j], dt, cal[f"POT{j + 1}_DEG_PER_COUNT"], q_tau=q_tau) for j in range(2)
     ]
+
+
+class OnlineEstimator:
+    """The filter run inside the 1 kHz loop on the counts the firmware receives (two Kf3s)."""
+
+    __slots__ = ("_cal", "_dm", "_kf", "_u", "_zero")
+
+    def __init__(self, profile: Any, dt: float) -> None:
+        dm, cal = device_model(profile)
+        self._dm = dm
+        params = kf_params_for(dm, cal, dt)
+        self._kf = [Kf3(params[0]), Kf3(params[1])]
+        self._cal = (
+            (cal["POT1_ZERO_COUNTS"], math.radians(cal["POT1_DEG_PER_COUNT"]),
+             cal["CUR1_ZERO_COUNTS"], cal["CUR1_AMPS_PER_COUNT"]),
+            (cal["POT2_ZERO_COUNTS"], math.radians(cal["POT2_DEG_PER_COUNT"]),
+             cal["CUR2_ZERO_COUNTS"], cal["CUR2_AMPS_PER_COUNT"]),
+        )
+        self._u: list[float] | None = None
+
+    def step(self, adc: tuple[int, int, int, int]) -> tuple[float, float, float, float]:
+        """One tick: returns (tau_ext1, tau_ext2, sigma1, sigma2) in N.m."""
+        c1, c2 = self._cal
+        th = ((adc[0] - c1[0]) * c1[1], (adc[1] - c2[0]) * c2[1])
+        kf1, kf2 = self._kf
+        if self._u is None:
+            kf1.x0, kf2.x0 = th
+        else:
+            kf1.predict(self._u[0])
+            kf2.predict(self._u[1])
+        kf1.update(th[0])
+        kf2.update(th[1])
+        dm = self._dm
+        g = dm.model.gravity([th[0], th[1]])
+        kt = dm.kt_out
+        self._u = [kt * (adc[2] - c1[2]) * c1[3] + g[0] - dm.friction(0, kf1.x1),
+                   kt * (adc[3] - c2[2]) * c2[3] + g[1] - dm.friction(1, kf2.x1)]
+        return kf1.x2, kf2.x2, math.sqrt(kf1.p22), math.sqrt(kf2.p22)

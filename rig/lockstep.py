@@ -36,6 +36,7 @@ from firmware_link import LinkClosedError
 from firmware_link.framing import BAD_FRAME, encode_frame
 from firmware_link.links import StreamLink
 from rig.errors import FirmwareExited, FirmwareStalled
+from rig.estimator import OnlineEstimator
 from rig.faults import FaultSet
 from rig.processes import FirmwareProcess, describe_exit
 from rig.recorder import Recorder
@@ -62,7 +63,8 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                  faults: FaultSet | None = None,
                  actions: Sequence[tuple[int, FirmwareAction]] = (),
                  frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> int:
+                 progress: Callable[[int, int], None] | None = None,
+                 estimator: OnlineEstimator | None = None) -> int:
     """Run ``n_ticks`` ticks; return the number run. Raises FirmwareExited/Stalled."""
     dt = 1.0 / tick_rate_hz
     cat = link.catalogue
@@ -261,11 +263,15 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
             c = wait_command(expect, t_cur)
             if c is not None:
                 pending.append((k + latency, expect, c))
+        if estimator is not None:
+            e1, e2, sg1, sg2 = estimator.step(adc)
+        else:
+            e1 = e2 = sg1 = sg2 = 0.0
         rec_tick(k * 1_000_000_000 // tick_rate_hz, (
             k, k * dt, q[0], q[1], dq[0], dq[1], r1, r2, tau[0], tau[1], te[0], te[1],
             tf[0], tf[1], ee[0], ee[1], ee[2], i1, i2, v1, v2, adc[0], adc[1], adc[2], adc[3],
             0 if suppressed else 1, diag, duty1, duty2, en1, en2, cmd_tick, fw_state, fw_faults,
-            qd1, qd2, tau1, tau2, s1, s2, w, fh1, fh2, ka1, ka2, kb1, kb2,
+            qd1, qd2, tau1, tau2, s1, s2, w, fh1, fh2, ka1, ka2, kb1, kb2, e1, e2, sg1, sg2,
             fw_bad, stats.tx_frames, consumed, bad_consumed,
             stats.drops,
         ))

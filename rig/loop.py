@@ -17,6 +17,7 @@ from typing import Any
 from firmware_link import load_catalogue, open_link
 from firmware_link.links import PtyLink, StreamLink
 from rig.errors import FirmwareExited, FirmwareStalled
+from rig.estimator import OnlineEstimator
 from rig.faults import Fault, FaultSet, parse_fault
 from rig.handshake import FirmwareIdentity, LinkConfig, handshake
 from rig.lockstep import run_lockstep
@@ -148,6 +149,9 @@ class Run:
         is injected. When the filter has made the frame undecodable it says
         so, and the rig does not wait for an answer (it holds the last
         command, as a board's PWM would).
+    estimator
+        Run the interaction-torque Kalman filter online on the SENSOR counts
+        and record it (``est_tau``, ``est_sigma``); on by default.
     """
 
     def __init__(self, scenario: Scenario, out_dir: Path, *, firmware: str | Path | None = None,
@@ -156,7 +160,8 @@ class Run:
                  faults: Sequence[Fault] = (),
                  on_progress: Callable[[int, int], None] | None = None,
                  firmware_actions: Sequence[tuple[float, Callable[[FirmwareProcess], None]]] = (),
-                 frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None) -> None:
+                 frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None,
+                 estimator: bool = True) -> None:
         self.sc = scenario
         self.out_dir = Path(out_dir)
         self.firmware_spec = firmware
@@ -167,6 +172,7 @@ class Run:
         self.firmware_actions = sorted(
             (round(t * scenario.tick_rate_hz), i, a) for i, (t, a) in enumerate(firmware_actions))
         self.frame_filter = frame_filter
+        self.estimator = estimator
         self.proc: FirmwareProcess | None = None
         self.fault_set: FaultSet | None = None
         self.loop_seconds = 0.0
@@ -289,4 +295,5 @@ class Run:
             n_ticks=sc.ticks, tick_rate_hz=sc.tick_rate_hz, period=period,
             latency=sc.firmware.latency_ticks, command_timeout=sc.firmware.command_timeout_s,
             faults=self.fault_set, actions=[(k, a) for k, _, a in self.firmware_actions],
-            frame_filter=self.frame_filter, progress=self.on_progress)
+            frame_filter=self.frame_filter, progress=self.on_progress,
+            estimator=OnlineEstimator(load_profile(sc.profile), dt) if self.estimator else None)

@@ -53,6 +53,8 @@ TICK_FIELDS: list[tuple[str, str, int]] = [
     ("f_hat", "float64", 2),      # N.m, TELEM_IMP: the firmware's interaction-torque estimate
     ("k_a", "float64", 2),        # TELEM_GAIN: K_tr (ASMC) or epsilon (FSMC)
     ("k_b", "float64", 2),        # TELEM_GAIN: K_c (ASMC) or delta epsilon (FSMC)
+    ("est_tau", "float64", 2),    # N.m, the rig's online Kalman estimate of the interaction torque
+    ("est_sigma", "float64", 2),  # N.m, its standard deviation
     ("fw_bad_frames", "uint16", 1),
     ("link_tx_frames", "uint32", 1),
     ("link_rx_frames", "uint32", 1),
