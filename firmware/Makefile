@@ -16,7 +16,7 @@ endif
 CFLAGS += $(WARN) $(OPT) -MMD -MP
 LDLIBS := -lm
 
-CORE := core/fw.c core/frame.c core/traj.c core/ctl_pid.c core/motor.c core/model.c core/ctl_smc.c core/ctl_asmc.c core/impedance.c core/diff_sta.c core/fuzzy.c core/ctl_fsmc.c core/est_momentum.c core/gen/proto_msgs.c
+CORE := core/fw.c core/frame.c core/traj.c core/ctl_pid.c core/motor.c core/model.c core/ctl_smc.c core/ctl_asmc.c core/impedance.c core/diff_sta.c core/fuzzy.c core/ctl_fsmc.c core/est_momentum.c core/est_kf.c core/gen/proto_msgs.c
 CORE_OBJ := $(patsubst %.c,$(BUILD)/%.o,$(CORE))
 
 all: $(BUILD)/orthosis $(BUILD)/echo $(BUILD)/libfwcore.so

@@ -17,7 +17,7 @@ from typing import Any
 from firmware_link import load_catalogue, open_link
 from firmware_link.links import PtyLink, StreamLink
 from rig.errors import FirmwareExited, FirmwareStalled
-from rig.estimator import OnlineEstimator
+from rig.estimator import OnlineEstimator, device_model, kf_params_for
 from rig.faults import Fault, FaultSet, parse_fault
 from rig.handshake import FirmwareIdentity, LinkConfig, handshake
 from rig.lockstep import run_lockstep
@@ -114,6 +114,10 @@ def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
     nominal model of the device, then the controller's preset and overrides."""
     p = dict(device.firmware_calibration())
     p.update(nominal_model(device.profile))
+    # the firmware's Kalman filter gets exactly the rig's filter parameters (rig/estimator.py)
+    kp = kf_params_for(*device_model(device.profile), 1.0 / sc.tick_rate_hz
+                       * sc.firmware.control_period_ms * sc.tick_rate_hz / 1000)[0]
+    p.update(EST_R=kp.r, EST_Q_TAU=kp.q_tau, EST_Q_ACC=kp.q_acc)
     p.update(sc.controller.firmware_params())
     p["TRAJ_STEEPNESS"] = sc.steepness
     p["TRAJ_SHAPE"] = 1.0 if sc.shape == "cosine" else 0.0

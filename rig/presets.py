@@ -92,3 +92,8 @@ def preset_params(controller: str, preset: str) -> dict[str, float]:
 
 PRESETS["ASMC"]["tuned_10ms"] = {**PRESETS["ASMC"]["tuned"], **_pair("ASMC_H", 0.03, 0.03),
                                  "ASMC_EPS_S": 0.02, "ASMC_ALPHA": 0.5}
+
+# f_hat from the firmware's Kalman filter (est_kf.c) instead of the momentum observer: it
+# reacts sooner (about 35 ms against 110 ms to a step, docs/estimator.md), so w falls a
+# little later for the same R; R = 0.09 N.m keeps the gradual-push peak where it was
+PRESETS["ASMC"]["tuned_kf"] = {**PRESETS["ASMC"]["tuned"], "EST_KIND": 1.0, "IMP_R": 0.09}

@@ -121,3 +121,20 @@ class TrajSample(ctypes.Structure):
 def load_traj(lib: ctypes.CDLL) -> None:
     lib.traj_eval.restype = None
     lib.traj_eval.argtypes = [ctypes.POINTER(Traj), ctypes.c_float, ctypes.POINTER(TrajSample)]
+
+
+class KfParams(ctypes.Structure):
+    _fields_ = [("a", ctypes.c_float), ("c", ctypes.c_float), ("d", ctypes.c_float), ("b0", ctypes.c_float),
+                ("b1", ctypes.c_float), ("q", ctypes.c_float * 6), ("r", ctypes.c_float)]
+
+
+class Kf(ctypes.Structure):
+    _fields_ = [("x", ctypes.c_float * 3), ("p", ctypes.c_float * 6), ("u", ctypes.c_float),
+                ("nis", ctypes.c_float), ("init", ctypes.c_int)]
+
+
+def load_kf(lib: ctypes.CDLL) -> None:
+    lib.est_kf_params.restype = None
+    lib.est_kf_params.argtypes = [ctypes.POINTER(KfParams)] + [ctypes.c_float] * 5
+    lib.est_kf_step.restype = None
+    lib.est_kf_step.argtypes = [ctypes.POINTER(Kf), ctypes.POINTER(KfParams), ctypes.c_float]

@@ -234,3 +234,32 @@ def test_trajectory_planner(lib, shape: str) -> None:  # type: ignore[no-untyped
         (q1, q2), (dq1, dq2) = ref(t)
         assert out.q[0] == pytest.approx(q1, abs=2e-6) and out.q[1] == pytest.approx(q2, abs=2e-6)
         assert out.dq[0] == pytest.approx(dq1, abs=2e-4) and out.dq[1] == pytest.approx(dq2, abs=2e-4)
+
+
+def test_kalman_filter_port(lib) -> None:  # type: ignore[no-untyped-def]
+    """firmware/core/est_kf.c (float) against rig/estimator.py's Kf3 (float64) on a
+    sequence with a push: the estimates agree within 2e-5 N.m (the telemetry's LSB is 1e-5)."""
+    from rig.estimator import Kf3, default_params
+
+    fwcore.load_kf(lib)
+    p = default_params(2.2e-3, 1e-3, 300 / 4096)
+    cp = fwcore.KfParams()
+    lib.est_kf_params(cp, p.m, p.dt, p.r, p.q_tau, p.q_acc)
+    ck = fwcore.Kf()
+    ref = Kf3(p)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for k in range(6000):
+        t = k * 1e-3
+        theta = 0.3 * math.sin(0.5 * t) + 0.01 * (t > 2.0) + rng.normal(0.0, 5e-4)
+        u = 0.02 * math.sin(3 * t)
+        if k == 0:
+            ref.x0 = theta
+        else:
+            ref.predict(ck.u)
+        ref.update(theta)
+        lib.est_kf_step(ck, cp, theta)
+        ck.u = u
+        worst = max(worst, abs(ck.x[2] - ref.x2))
+        assert abs(ck.x[0] - ref.x0) < 1e-5
+    assert worst < 2e-5

@@ -76,6 +76,10 @@ static void set_defaults(fw_params_t *p)
     p->sta_l = 300.0f;
     p->est_ko = 50.0f;
     p->est_source = 0;
+    p->est_kind = 0;
+    p->est_q_tau = 0.05f;
+    p->est_q_acc = 1.0f;
+    p->est_r = 6.5e-7f;
     p->tau_max = 0.29f;
     p->speed_filter_hz = 25.0f;
     p->pot_rail_margin = 8.0f;
@@ -117,6 +121,8 @@ static void control_reset(fw_t *fw)
     sta_reset(&fw->sta[0]);
     sta_reset(&fw->sta[1]);
     est_momentum_reset(&fw->est);
+    est_kf_reset(&fw->kf[0]);
+    est_kf_reset(&fw->kf[1]);
     fw->w = 1.0f;
     fw->f_hat[0] = fw->f_hat[1] = 0.0f;
     fw->k_a[0] = fw->k_a[1] = 0.0f;
@@ -277,6 +283,10 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
     case PROTO_MSGS_PARAM_PARAM_ID_STA_L_CHOICE: p->sta_l = v; ok = finite_pos(v); break;
     case PROTO_MSGS_PARAM_PARAM_ID_EST_KO_CHOICE: p->est_ko = v; ok = finite_pos(v); break;
     case PROTO_MSGS_PARAM_PARAM_ID_EST_SOURCE_CHOICE: p->est_source = v != 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_EST_KIND_CHOICE: p->est_kind = v != 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_TAU_CHOICE: p->est_q_tau = v; ok = finite_pos(v); break;
+    case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_ACC_CHOICE: p->est_q_acc = v; ok = ok && v >= 0.0f; break;
+    case PROTO_MSGS_PARAM_PARAM_ID_EST_R_CHOICE: p->est_r = v; ok = finite_pos(v); break;
     default: ok = 0; break;
     }
     if (!ok) {
@@ -345,6 +355,8 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
         fw->traj.n = c.n_waypoints;
         /* first-order low-pass, exact discretisation: a = 1 - exp(-2 pi fc dt) */
         fw->alpha = 1.0f - expf(-6.2831853f * fw->p.speed_filter_hz * dt);
+        est_kf_params(&fw->kfp[0], fw->p.model.m[0], dt, fw->p.est_r, fw->p.est_q_tau, fw->p.est_q_acc);
+        est_kf_params(&fw->kfp[1], fw->p.model.m[1], dt, fw->p.est_r, fw->p.est_q_tau, fw->p.est_q_acc);
         control_reset(fw);
         fw->faults = 0u;
         memset(fw->implausible, 0, sizeof(fw->implausible));
@@ -450,10 +462,18 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
     fw->have_prev = 1;
     in.dt = dt;
 
-    /* interaction torque and weighting (seed-1 eq. 5-6) */
+    /* interaction torque (the momentum observer or the Kalman filter) and weighting (seed-1 eq. 5-6) */
     est_momentum_step(&fw->est, &p->model, p->est_ko, in.q, in.dq, tau_m, dt);
-    fw->f_hat[0] = in.f_hat[0] = fw->est.r[0];
-    fw->f_hat[1] = in.f_hat[1] = fw->est.r[1];
+    {
+        float g[2];
+        model_gravity(&p->model, in.q, g);
+        for (j = 0; j < 2; ++j) {
+            est_kf_step(&fw->kf[j], &fw->kfp[j], in.q[j]);
+            /* the input over the next step: motor torque, gravity, nominal friction */
+            fw->kf[j].u = tau_m[j] + g[j] - model_friction(&p->model, j, fw->kf[j].x[1]);
+            fw->f_hat[j] = in.f_hat[j] = p->est_kind ? fw->kf[j].x[2] : fw->est.r[j];
+        }
+    }
     /* SR-6 the device must not force the patient beyond the physician's limit */
     for (j = 0; j < 2; ++j) {
         if (fabsf(in.f_hat[j]) > p->interaction_limit) {

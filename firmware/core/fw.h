@@ -19,6 +19,7 @@
 #include "ctl_pid.h"
 #include "ctl_smc.h"
 #include "diff_sta.h"
+#include "est_kf.h"
 #include "est_momentum.h"
 #include "fw_config.h"
 #include "hal.h"
@@ -74,6 +75,10 @@ typedef struct {
     float sta_l;           /* rad/s^2, Lipschitz bound of the STA */
     float est_ko;          /* 1/s, momentum-observer gain */
     int est_source;        /* 0 measured current, 1 commanded torque */
+    int est_kind;          /* f_hat from: 0 the momentum observer, 1 the Kalman filter (est_kf.h) */
+    float est_q_tau;       /* (N.m)^2/s */
+    float est_q_acc;       /* (rad/s)^2/s */
+    float est_r;           /* rad^2 */
     fw_calib_t pot[2];
     fw_calib_t cur[2];
     motor_model_t motor;
@@ -123,6 +128,8 @@ typedef struct {
     imp_state_t imp;
     sta_t sta[2];
     est_momentum_t est;
+    est_kf_t kf[2];
+    est_kf_params_t kfp[2];
     float w;
     float f_hat[2];
     float k_a[2];
