@@ -266,7 +266,10 @@ class Inputs:
     dt: float
 
 
-def inputs_from_counts(adc: np.ndarray, calibration: dict[str, float], dt: float) -> Inputs:
+def inputs_from_counts(adc: np.ndarray, calibration: dict[str, float], dt: float,
+                       duty: np.ndarray | None = None) -> Inputs:
+    """``duty`` (n, 2) gives the current's sign when the source is unsigned (the VNH5019's
+    sense pin): the current flows the way the bridge drives."""
     theta = np.zeros((len(adc), 2))
     cur = np.zeros((len(adc), 2))
     for j in range(2):
@@ -276,6 +279,8 @@ def inputs_from_counts(adc: np.ndarray, calibration: dict[str, float], dt: float
         cur[:, j] = (adc[:, 2 + j] - calibration[f"CUR{j + 1}_ZERO_COUNTS"]) * calibration[
             f"CUR{j + 1}_AMPS_PER_COUNT"
         ]
+    if duty is not None:
+        cur = cur * np.sign(duty)
     return Inputs(theta, cur, dt)
 
 
@@ -290,11 +295,11 @@ class DeviceModel:
         return self.model.friction(j, omega)
 
 
-def device_model(profile: Any) -> tuple[DeviceModel, dict[str, float]]:
+def device_model(profile: Any, current_source: str = "phidgets") -> tuple[DeviceModel, dict[str, float]]:
     from sim.urdf import nominal_model
     from virtual_device import VirtualDevice
 
-    cal = VirtualDevice(profile, 1e-3, 0).firmware_calibration()
+    cal = VirtualDevice(profile, 1e-3, 0, current_source).firmware_calibration()
     nm = nominal_model(profile)
     md = Model(
         m=(nm["MODEL_M1"], nm["MODEL_M2"]),
@@ -361,8 +366,10 @@ class OnlineEstimator:
 
     __slots__ = ("_cal", "_dm", "_kf", "_u", "_zero")
 
-    def __init__(self, profile: Any, dt: float) -> None:
-        dm, cal = device_model(profile)
+    def __init__(self, profile: Any, dt: float, current_source: str = "phidgets") -> None:
+        # with an unsigned current source the online filter is given |I|: the validation
+        # (rig/validate_estimator.py) signs it from the recorded duty instead
+        dm, cal = device_model(profile, current_source)
         self._dm = dm
         params = kf_params_for(dm, cal, dt)
         self._kf = [Kf3(params[0]), Kf3(params[1])]

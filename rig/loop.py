@@ -115,7 +115,7 @@ def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
     p = dict(device.firmware_calibration())
     p.update(nominal_model(device.profile))
     # the firmware's Kalman filter gets exactly the rig's filter parameters (rig/estimator.py)
-    kp = kf_params_for(*device_model(device.profile), 1.0 / sc.tick_rate_hz
+    kp = kf_params_for(*device_model(device.profile, sc.current_sensor), 1.0 / sc.tick_rate_hz
                        * sc.firmware.control_period_ms * sc.tick_rate_hz / 1000)[0]
     p.update(EST_R=kp.r, EST_Q_TAU=kp.q_tau, EST_Q_ACC=kp.q_acc)
     p.update(sc.controller.firmware_params())
@@ -196,7 +196,7 @@ class Run:
         dt = 1.0 / sc.tick_rate_hz
         period = sc.firmware.control_period_ms * sc.tick_rate_hz // 1000
         cat = load_catalogue()
-        device = VirtualDevice(profile, dt, sc.seed)
+        device = VirtualDevice(profile, dt, sc.seed, sc.current_sensor)
         log_path = self.out_dir / "run.mcap"
         wall0 = time.perf_counter()
         link: StreamLink | None = None
@@ -300,4 +300,5 @@ class Run:
             latency=sc.firmware.latency_ticks, command_timeout=sc.firmware.command_timeout_s,
             faults=self.fault_set, actions=[(k, a) for k, _, a in self.firmware_actions],
             frame_filter=self.frame_filter, progress=self.on_progress,
-            estimator=OnlineEstimator(load_profile(sc.profile), dt) if self.estimator else None)
+            estimator=(OnlineEstimator(load_profile(sc.profile), dt, sc.current_sensor)
+                       if self.estimator else None))

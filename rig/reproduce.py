@@ -39,7 +39,9 @@ PERIODS = (10, 1)
 PUSH_WINDOW = (2.0, 9.1)  # s: from the push's start to the end of its release
 SEED2_END = 15.0
 SEED2_PAPER = {"PID": 11.42, "FSMC": 4.15}
-NO_SR6 = {"INTERACTION_LIMIT_NM": 100.0}
+#: the papers' firmware has no overcurrent (SR-2) or interaction-torque (SR-6) supervisor:
+#: off here, so that the controllers themselves are compared (docs/safety.md has them on)
+NO_SUPERVISORS = {"INTERACTION_LIMIT_NM": 100.0, "OVERCURRENT_A": 100.0}
 
 
 @dataclass
@@ -71,7 +73,7 @@ def cases() -> list[Case]:
                 # the paper's firmware has no interaction-torque supervisor (SR-6): switch
                 # it off so that the controllers themselves are compared
                 out.append(Case(f"fig8_{push}_{variant}_{per}ms", f"fig8_{push}", f"patient_push_{push}",
-                                "ASMC", asmc_preset, per, {**params, **NO_SR6},
+                                "ASMC", asmc_preset, per, {**params, **NO_SUPERVISORS},
                                 label=variant.replace("_", " ")))
         for ctl, preset in (("PID", "seed2"), ("FSMC", "tuned")):
             out.append(Case(f"seed2_{ctl.lower()}_{per}ms", "seed2", "seed2_sinusoid", ctl, preset, per,
@@ -92,7 +94,7 @@ def run_case(case: Case, out_dir: Path, firmware: str | None) -> tuple[dict[str,
     sc = load_scenario(case.scenario)
     sc.controller.name = case.controller
     sc.controller.preset = case.preset
-    sc.controller.params = dict(case.params)
+    sc.controller.params = {**NO_SUPERVISORS, **case.params}
     sc.controller.differentiator = case.differentiator
     sc.firmware.control_period_ms = case.period_ms
     res = Run(sc, out_dir / case.name, firmware=firmware).execute()
@@ -258,6 +260,12 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
     a("the papers' values as `paper`/`seed2`). Each comparison runs at the paper board's")
     a("10 ms control period and at 1 ms. The plant is not the authors' plant: what must")
     a("reproduce is the ranking and the behaviour, and where it does not, the reason is given.")
+    a("")
+    a("The firmware's sustained-overcurrent (SR-2) and interaction-torque (SR-6) supervisors are")
+    a("off in these runs, as the papers' firmware had none (docs/safety.md verifies them). With them")
+    a("on, *no impedance* in Fig. 8–9 ends in the safe state (it forces the patient past 0.25 N·m),")
+    a("and so do seed-2's PID at 10 ms and the output-feedback ASMC+STA (their duty saturates and")
+    a("the current stays above 0.6 A for more than 200 ms).")
     for per in PERIODS:
         sel = [r for r in rows if r["group"] == "fig5" and r["period_ms"] == per]
         if not sel:
@@ -315,9 +323,7 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
             rise = "2 s" if push == "gradual" else "0.2 s"
             a(f"({rise} rise), holds 5 s, releases at 9 s, while the therapy moves q1 to")
             a("20° and back. *impedance* is the adaptive SMC with eq. 5–7 in hold mode (the paper's")
-            a("figures), *yield* lets q_d follow the patient, *no impedance* keeps w = 1. The")
-            a("firmware's interaction-torque supervisor (SR-6, docs/safety.md) is off in these runs,")
-            a("as the paper's firmware had none: with it on, *no impedance* ends in the safe state.")
+            a("figures), *yield* lets q_d follow the patient, *no impedance* keeps w = 1.")
             a("")
             a("| variant | peak interaction torque (N·m) | w min | q1 range while w < 0.05 (°) "
               "| max \\|e\\| from 2 s after release (°) |")

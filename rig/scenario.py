@@ -84,6 +84,7 @@ class Scenario:
     max_rmse_deg: float | None
     faults: list[Fault] = field(default_factory=list)
     criteria: list[Criterion] = field(default_factory=list)
+    current_sensor: str = "phidgets"
 
     @property
     def ticks(self) -> int:
@@ -210,6 +211,7 @@ def load_scenario(path: str | Path) -> Scenario:
     seed = s.integer("seed", 0, 0, 2**32 - 1)
     profile = s.string("profile", "cervical_orthosis")
     rate = s.integer("tick_rate_hz", 1000, 1, 10000)
+    current_sensor = s.string("current_sensor", "phidgets", ("phidgets", "vnh5019"))
     s.done()
 
     f = _Reader(p, "firmware", data.get("firmware", {}))
@@ -343,7 +345,7 @@ def load_scenario(path: str | Path) -> Scenario:
         profile=profile, tick_rate_hz=rate, firmware=fw, controller=ctl, steepness=steep,
         waypoints=wps, shape=shape, fixtures=fixtures, initial_q_deg=q0,
         max_rmse_deg=float(max_rmse) if max_rmse is not None else None, faults=faults,
-        criteria=criteria,
+        criteria=criteria, current_sensor=current_sensor,
     )
 
 

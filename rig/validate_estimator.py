@@ -46,6 +46,7 @@ class Case:
     faults: tuple[str, ...] = ()
     stiffness: float | None = None
     step_at: float | None = None  # s: a step-like push starts here (rise time)
+    current_sensor: str = "phidgets"
 
 
 CASES = [
@@ -62,6 +63,13 @@ CASES = [
         stiffness=250.0,
     ),
     Case(
+        "vnh5019_sense",
+        "patient_push_gradual",
+        "gradual push, current from the VNH5019's sense pin",
+        NO_SR6,
+        current_sensor="vnh5019",
+    ),
+    Case(
         "friction_mismatch",
         "patient_push_gradual",
         "gradual push, plant friction 1.5x the model's",
@@ -76,6 +84,7 @@ def run_case(case: Case, out: Path, firmware: str | None) -> Log:
     if case.scenario.startswith("patient_push"):
         sc.controller.name, sc.controller.preset = "PID", "tuned"
     sc.controller.params.update(case.params)
+    sc.current_sensor = case.current_sensor
     if case.name == "force_step":
         sc.fixtures = [f for f in sc.fixtures if f.type == "spring_phantom"] + [
             FixtureConfig(
@@ -204,10 +213,14 @@ def validate(
             sys.stderr.write(f"  {case.name}: closed-loop run, estimators, {seeds} noise seeds\n")
         log = run_case(case, out, firmware)
         t = log.ticks
-        inp = inputs_from_counts(t["adc"].astype(float), cal, 1e-3)
-        est = estimate(inp, dm, kf_params_for(dm, cal, 1e-3))
+        dm_c, cal_c = device_model(profile, case.current_sensor)
+        signed = t["duty"] if case.current_sensor == "vnh5019" else None
+        inp = inputs_from_counts(t["adc"].astype(float), cal_c, 1e-3, signed)
+        est = estimate(inp, dm_c, kf_params_for(dm_c, cal_c, 1e-3))
         truth = np.asarray(t["tau_ext"])
-        anees, anis = nees_nis(log, profile, seeds) if seeds else (None, None)
+        anees, anis = (
+            nees_nis(log, profile, seeds) if seeds and case.current_sensor == "phidgets" else (None, None)
+        )
         for name in ESTIMATORS:
             m = metrics(getattr(est, name)[:, 0], truth[:, 0], t["t"], t["dq"][:, 0], case.step_at)
             row = {
@@ -299,6 +312,22 @@ def write_document(
             "(35 mN·m) is indistinguishable from a patient torque while the joint is at rest, which",
             "the bias column shows.",
         ]
+    lines += [
+        "",
+        "The VNH5019's own sense pin (140 mV/A, 6 mA a count, |I| only, signed here from the duty)",
+        "halves the current quantum; in the vnh5019_sense case the filter's error barely changes,",
+        "because friction and the model's other mismatches, not the current's resolution, dominate it.",
+        "",
+        "## The firmware port",
+        "",
+        "firmware/core/est_kf.c is the same filter in float (single precision: the TM4C1294's FPU),",
+        "fed by the firmware's own calibration, run at the control period and sent as f̂ in",
+        "TELEM_IMP when `EST_KIND = 1` (preset `tuned_kf` of the adaptive SMC, which then uses it in",
+        "w(f̂) of seed-1 eq. 6 and in the interaction supervisor SR-6). tests/test_back_to_back.py",
+        "compares it with the float64 filter step by step (within 2·10⁻⁵ N·m), and",
+        "tests/test_controllers.py finds the firmware's f̂ equal to the rig's online estimate",
+        "within the same bound in a closed-loop push.",
+    ]
     for name, fig in figs.items():
         lines += ["", f"![{name}]({fig.relative_to(path.parent).as_posix()})"]
     path.write_text("\n".join(lines) + "\n")

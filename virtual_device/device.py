@@ -22,6 +22,8 @@ from virtual_device.sensors import (
     PotParams,
 )
 
+CURRENT_SOURCES = ("phidgets", "vnh5019")
+
 
 @dataclass
 class JointHardware:
@@ -44,9 +46,15 @@ class VirtualDevice:
         Seeds every noise source (one independent stream per sensor).
     """
 
-    def __init__(self, profile: Profile, dt: float, seed: int) -> None:
+    def __init__(self, profile: Profile, dt: float, seed: int, current_source: str = "phidgets") -> None:
+        if current_source not in CURRENT_SOURCES:
+            raise ValueError(
+                f"current source {current_source!r}: expected one of {', '.join(CURRENT_SOURCES)}")
         self.profile = profile
         self.dt = dt
+        #: what feeds the current ADC channels: the Phidgets 20 A sensor in series with the
+        #: motor (signed), or the VNH5019's own sense pin (|I| while driving, 0 otherwise)
+        self.current_source = current_source
         adc = AdcParams.from_profile(profile)
         self.adc = adc
         self.motor_params = MotorParams.from_profile(profile)
@@ -78,12 +86,13 @@ class VirtualDevice:
     def sample(self, q: tuple[float, float]) -> tuple[int, int, int, int]:
         """The four ADC channels at this instant: pot1, pot2, cur1, cur2."""
         j1, j2 = self.joints
-        return (
-            j1.pot.counts(q[0]),
-            j2.pot.counts(q[1]),
-            j1.current_sensor.counts(j1.motor.current),
-            j2.current_sensor.counts(j2.motor.current),
-        )
+        if self.current_source == "vnh5019":
+            c1 = self.adc.counts(j1.bridge.sense_voltage(j1.motor.current, j1.motor.current != 0.0))
+            c2 = self.adc.counts(j2.bridge.sense_voltage(j2.motor.current, j2.motor.current != 0.0))
+        else:
+            c1 = j1.current_sensor.counts(j1.motor.current)
+            c2 = j2.current_sensor.counts(j2.motor.current)
+        return (j1.pot.counts(q[0]), j2.pot.counts(q[1]), c1, c2)
 
     def status_bits(self) -> int:
         """SENSOR.status: bit j set while bridge j's DIAG pin is asserted."""
@@ -99,6 +108,8 @@ class VirtualDevice:
             out[f"POT{j}_ZERO_COUNTS"] = zero
             out[f"POT{j}_DEG_PER_COUNT"] = per
             zero, per = hw.current_sensor.calibration()
+            if self.current_source == "vnh5019":  # unsigned: the sign comes from the duty
+                zero, per = 0.0, self.adc.vref / (1 << self.adc.bits) / hw.bridge.params.sense
             out[f"CUR{j}_ZERO_COUNTS"] = zero
             out[f"CUR{j}_AMPS_PER_COUNT"] = per
         m = self.motor_params
