@@ -62,7 +62,56 @@ def _echo_rtt_us(n: int) -> float:
         proc.stop()
 
 
-def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, Any]:
+def _rss_kib() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def _lockstep_rtf(
+    sc: Any, firmware: str | None, tmp: Path, name: str, progress: Any = None
+) -> tuple[float, Any]:
+    run = Run(sc, tmp / name, firmware=firmware, on_progress=progress)
+    res = run.execute()
+    if res.error:
+        raise RuntimeError(f"bench run {name} failed: {res.error}")
+    return res.sim_seconds / run.loop_seconds, res
+
+
+def _profile(sc: Any, firmware: str | None, tmp: Path) -> list[tuple[str, float, float]]:
+    """cProfile of a short lockstep run: (function, own time %, calls per tick), top 12."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    run = Run(sc, tmp / "profile", firmware=firmware)
+    orig = run._loop
+
+    def wrapped(*a: Any) -> int:
+        prof.enable()
+        try:
+            return orig(*a)
+        finally:
+            prof.disable()
+
+    run._loop = wrapped  # type: ignore[method-assign,assignment]
+    res = run.execute()
+    st = pstats.Stats(prof)
+    total = sum(v[2] for v in st.stats.values())  # type: ignore[attr-defined]
+    rows = []
+    for (file, line, fn), (_cc, nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+        rows.append((f"{Path(file).name}:{line}({fn})", 100.0 * tt / total, nc / max(res.ticks, 1)))
+    return sorted(rows, key=lambda r: -r[1])[:12]
+
+
+def run_bench(
+    seconds: float = 10.0,
+    firmware: str | None = None,
+    realtime_seconds: float = 30.0,
+    rss_minutes: float = 10.0,
+    doc: Path | None = None,
+) -> dict[str, Any]:
     sc = load_scenario(DEFAULT_SCENARIO)
     sc.duration = seconds
     resolve_firmware(firmware)  # build before timing
@@ -96,9 +145,12 @@ def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, A
         device_us = _per_call_us(device)
         sensor = cat["SENSOR"]
         encode_us = _per_call_us(
-            lambda: encode_frame(sensor.frame_id, sensor.encode(1, 0, 2048, 2048, 2048, 2048)))
-        answer = b"".join(encode_frame(cat[n].frame_id, bytes(cat[n].length))
-                          for n in ("TELEM_REF", "TELEM_CTRL", "COMMAND"))
+            lambda: encode_frame(sensor.frame_id, sensor.encode(1, 0, 2048, 2048, 2048, 2048))
+        )
+        answer = b"".join(
+            encode_frame(cat[n].frame_id, bytes(cat[n].length))
+            for n in ("TELEM_REF", "TELEM_CTRL", "COMMAND")
+        )
         dec = FrameDecoder(cat.lengths)
         codecs = cat.by_id
 
@@ -114,9 +166,70 @@ def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, A
     echo_after = _echo_rtt_us(N_MICRO)
     echo_us = 0.5 * (echo_before + echo_after)
     floor_us = bare_step + echo_us
-    return {
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
-                    "python": platform.python_version()},
+    extra: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp2:
+        tmp_p = Path(tmp2)
+        # lockstep at the paper board's 10 ms control period: it waits only on owed ticks
+        sc10 = load_scenario(DEFAULT_SCENARIO)
+        sc10.duration = seconds
+        sc10.firmware.control_period_ms = 10
+        rtf10, _ = _lockstep_rtf(sc10, firmware, tmp_p, "period10")
+        extra["real_time_factor_10ms"] = rtf10
+        extra["period_10ms_speedup"] = rtf10 / (1e6 * dt / loop_us)
+        if realtime_seconds > 0:
+            scr = load_scenario(DEFAULT_SCENARIO)
+            scr.duration = realtime_seconds
+            rrun = Run(scr, tmp_p / "realtime", firmware=firmware, mode="realtime")
+            rres = rrun.execute()
+            if rres.error:
+                raise RuntimeError(f"bench real-time run failed: {rres.error}")
+            rt = dict(rres.realtime or {})
+            extra["realtime"] = {
+                k: rt.get(k)
+                for k in (
+                    "lateness_us_p50",
+                    "lateness_us_p99",
+                    "lateness_us_p999",
+                    "lateness_us_max",
+                    "miss_rate",
+                )
+            }
+            extra["realtime_detail"] = rt
+            if doc is not None and rrun.rt_stats is not None:
+                from rig.figures import write_realtime_figure
+
+                extra["realtime_figure"] = str(
+                    write_realtime_figure(
+                        rrun.rt_stats.lateness_ns,
+                        doc.parent / "figures" / "performance_realtime.png",
+                        "rig bench",
+                    )
+                )
+        if rss_minutes > 0:
+            scm = load_scenario(DEFAULT_SCENARIO)
+            scm.duration = rss_minutes * 60.0
+            samples: dict[str, int] = {}
+
+            def sample_rss(k: int, n: int) -> None:
+                if k == 60_000:
+                    samples["minute1"] = _rss_kib()
+                if k == n:
+                    samples["end"] = _rss_kib()
+
+            _lockstep_rtf(scm, firmware, tmp_p, "memory", sample_rss)
+            if "minute1" in samples:
+                extra["rss_kib_minute1"] = samples["minute1"]
+                extra["rss_kib_end"] = samples["end"]
+                extra["rss_growth_pct"] = 100.0 * (samples["end"] - samples["minute1"]) / samples["minute1"]
+        scp = load_scenario(DEFAULT_SCENARIO)
+        scp.duration = 3.0
+        extra["profile"] = _profile(scp, firmware, tmp_p)
+    result = {
+        "machine": {
+            "cpus": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+        },
         "sim_seconds": res.sim_seconds,
         "loop_us_per_tick": loop_us,
         "real_time_factor": 1e6 * dt / loop_us,
@@ -132,10 +245,98 @@ def run_bench(seconds: float = 10.0, firmware: str | None = None) -> dict[str, A
             "link_round_trip_p50": rtt["p50"] if rtt else None,
             "recorder": recorder_us,
         },
-        "floor_us": {"pybullet_step": bare_step, "pty_echo_round_trip": echo_us,
-                     "pty_echo_before_loop": echo_before, "pty_echo_after_loop": echo_after},
+        "floor_us": {
+            "pybullet_step": bare_step,
+            "pty_echo_round_trip": echo_us,
+            "pty_echo_before_loop": echo_before,
+            "pty_echo_after_loop": echo_after,
+        },
         "rmse_deg": res.metrics.get("rmse_deg"),
+        **extra,
     }
+    if doc is not None:
+        write_performance_doc(result, doc)
+    return result
+
+
+def write_performance_doc(r: dict[str, Any], path: Path) -> None:
+    m = r["machine"]
+    rt = r.get("realtime_detail")
+    lines = [
+        "# Performance",
+        "",
+        "Generated by `rig bench` — do not edit by hand. Machine: "
+        f"{m['cpus']} CPUs ({m['processor']}), Python {m['python']}; a shared, noisy VM, so every",
+        "number below is from one run of the command and comparisons are ratios within it.",
+        "",
+        "## Lockstep (estimator and recorder on)",
+        "",
+        f"- {r['loop_us_per_tick']:.1f} µs per tick: **{r['real_time_factor']:.1f}× real time** over "
+        f"{r['sim_seconds']:.0f} s simulated (goal ≥ 12×).",
+        f"- Floor: {r['floor_us_per_tick']:.1f} µs = a bare PyBullet step "
+        f"{r['floor_us']['pybullet_step']:.1f} µs + a bare pty echo round trip "
+        f"{r['floor_us']['pty_echo_round_trip']:.1f} µs (firmware/tools/echo.c; "
+        f"{r['floor_us']['pty_echo_before_loop']:.1f} before the loop, "
+        f"{r['floor_us']['pty_echo_after_loop']:.1f} after); **floor ratio {r['floor_ratio']:.2f}** "
+        "(goal ≤ 1.3).",
+    ]
+    if "real_time_factor_10ms" in r:
+        lines.append(
+            f"- At the paper board's 10 ms control period the loop waits only on the ticks that owe "
+            f"a command: {r['real_time_factor_10ms']:.1f}× real time, "
+            f"**{r['period_10ms_speedup']:.2f}×** the 1 ms loop."
+        )
+    if "rss_growth_pct" in r:
+        lines.append(
+            f"- Memory: RSS {r['rss_kib_minute1'] / 1024:.1f} MiB at simulated minute 1, "
+            f"{r['rss_kib_end'] / 1024:.1f} MiB at the end of the run: "
+            f"**{r['rss_growth_pct']:+.2f} %** (goal < 5 %)."
+        )
+    lines += ["", "What each stage costs alone (µs per tick):", "", "| stage | µs |", "| --- | --- |"]
+    for k, v in r["stages_us"].items():
+        lines.append(f"| {k} | {'–' if v is None else f'{v:.1f}'} |")
+    lines += [
+        "",
+        "The pipelined loop (rig/lockstep.py) hides the rig's own work in the firmware's round trip, so the",
+        "loop costs about the larger of the two plus the syscalls; here the rig's Python work "
+        "(the stages above,",
+        "the pty write, the tuple for the log) is larger than the round trip, which is what keeps "
+        "the floor ratio",
+        "above the goal. Profile of a 3 s lockstep run (cProfile, own time):",
+        "",
+        "| function | own time % | calls per tick |",
+        "| --- | --- | --- |",
+    ]
+    for fn, pct, calls in r.get("profile", []):
+        lines.append(f"| `{fn}` | {pct:.1f} | {calls:.2f} |")
+    if rt:
+        lines += [
+            "",
+            "## Real time (1 kHz on the wall clock)",
+            "",
+            f"Over {rt['ticks']} ticks ({rt['ticks'] / 1000:.0f} s), {rt['scheduler']}:",
+            "",
+            f"- lateness p50 {rt['lateness_us_p50']:.1f} µs, p99 {rt['lateness_us_p99']:.1f} µs "
+            f"(goal ≤ 50), p99.9 {rt['lateness_us_p999']:.1f} µs (goal ≤ 200), max "
+            f"{rt['lateness_us_max']:.0f} µs;",
+            f"- missed commands {rt['misses']} of {rt['owed']} owed ({100 * rt['miss_rate']:.2f} %, goal "
+            f"≤ 0.1 %), held as the policy says; overruns {rt['overruns']}.",
+            "",
+            "Policies (rig/realtime.py): a command is applied when it arrives; one not there by "
+            "the tick it is",
+            "owed for is a miss, and the last command is held; simulated time stays exact "
+            "through an overrun,",
+            "which is counted and shows as the next tick's lateness. SCHED_FIFO (`--rt-priority`) "
+            "made the tail",
+            "worse here: the spinning rig starves the kernel worker that moves pty data on its CPU. What",
+            "dominates the tail is the rig's own work on the ticks where it exceeds 1 ms (the "
+            "recorder's chunk",
+            "compression and the VM's scheduling), not the pacer.",
+            "",
+        ]
+        if r.get("realtime_figure"):
+            lines.append(f"![lateness histogram](figures/{Path(r['realtime_figure']).name})")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def format_bench(r: dict[str, Any]) -> str:

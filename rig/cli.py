@@ -60,13 +60,19 @@ def cmd_run(args: argparse.Namespace) -> int:
                   f"link {args.link}, firmware {args.firmware or 'native'}\n")
     faults = [parse_fault(f) for f in args.fault]
     run = Run(sc, out, firmware=args.firmware, link=args.link, gui=args.gui, faults=faults,
-              on_progress=None if args.json else _progress_printer(err))
+              on_progress=None if args.json else _progress_printer(err), mode=args.mode,
+              rt_priority=args.rt_priority)
     res = run.execute()
     figures: list[str] = []
     if res.log.exists() and not args.no_figures:
         lg = read_log(res.log)
         if len(lg):
             figures = [str(p) for p in write_figures(lg, out, sc.name)]
+        if run.rt_stats is not None and len(run.rt_stats.lateness_ns):
+            from rig.figures import write_realtime_figure
+
+            fig = write_realtime_figure(run.rt_stats.lateness_ns, out / "realtime.png", sc.name)
+            figures.append(str(fig))
     d = res.as_dict()
     d["figures"] = figures
     if args.json:
@@ -104,6 +110,7 @@ def _summary(d: dict[str, Any]) -> None:
         ("link bad frames", f"{link.get('bad_frames', 0)} (CRC {link.get('crc_errors', 0)}), "
                             f"drops {link.get('drops', 0)}"),
         ("round trip", f"p50 {rtt.get('p50', 0):.0f} us, p99 {rtt.get('p99', 0):.0f} us" if rtt else "-"),
+        *([("real time", _rt_line(d["realtime"]))] if d.get("realtime") else []),
         ("firmware", f"{d['firmware_version'] or '?'}, {d['firmware_exit_text']}"),
         ("faults", ", ".join(f["spec"] for f in d.get("faults", [])) or "none"),
         ("pass", {True: "yes", False: "NO", None: "(no criteria)"}[d["passed"]]),
@@ -113,6 +120,12 @@ def _summary(d: dict[str, Any]) -> None:
         rows.append(("figures", ", ".join(Path(f).name for f in d["figures"])))
     w = max(len(k) for k, _ in rows)
     print("\n".join(f"  {k:<{w}}  {v}" for k, v in rows))
+
+
+def _rt_line(rt: dict[str, Any]) -> str:
+    return (f"lateness p50 {rt['lateness_us_p50']:.0f} / p99 {rt['lateness_us_p99']:.0f} / p99.9 "
+            f"{rt['lateness_us_p999']:.0f} / max {rt['lateness_us_max']:.0f} us; misses {rt['misses']} of "
+            f"{rt['owed']}; overruns {rt['overruns']}; {rt['scheduler']}")
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -134,7 +147,8 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from rig.bench import run_bench
 
-    res = run_bench(seconds=args.seconds, firmware=args.firmware)
+    res = run_bench(seconds=args.seconds, firmware=args.firmware, realtime_seconds=args.realtime_seconds,
+                    rss_minutes=args.rss_minutes, doc=None if args.no_doc else Path(args.doc))
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -244,6 +258,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     r.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     r.add_argument("--gui", action="store_true", help="show PyBullet's GUI")
+    r.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (default: deterministic, as fast as possible) or realtime (1 kHz on the "
+                        "wall clock, as with a real board)")
+    r.add_argument("--rt-priority", action="store_true",
+                   help="realtime: ask for SCHED_FIFO and a CPU of its own (reported when refused)")
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, TARGET:KIND[=VALUE][@START[-STOP][~ON/OFF]], e.g. pot1:open@5s "
                         "(repeatable; see rig/faults.py)")
@@ -298,6 +317,12 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="real-time factor, per-stage cost and the floor")
     b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
     b.add_argument("--firmware", default=None)
+    b.add_argument("--realtime-seconds", type=float, default=30.0,
+                   help="length of the real-time measurement (0 skips it; 300 for the 5-minute goal)")
+    b.add_argument("--rss-minutes", type=float, default=10.0,
+                   help="simulated minutes of the memory run (RSS at minute 1 and at the end; 0 skips)")
+    b.add_argument("--doc", default=str(Path(__file__).resolve().parents[1] / "docs" / "performance.md"))
+    b.add_argument("--no-doc", action="store_true", help="do not rewrite docs/performance.md")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     return ap

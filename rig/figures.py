@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -98,3 +99,22 @@ def _save(fig: Figure, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def write_realtime_figure(lateness_ns: Any, path: Path, title: str = "") -> Path:
+    """Histogram of per-tick lateness (log count), with p50/p99/p99.9 marked."""
+    x = np.asarray(lateness_ns, dtype=float) / 1e3
+    fig, ax = plt.subplots(figsize=(9, 4))
+    bins = np.logspace(-1, np.log10(max(float(x.max()), 10.0)), 80).tolist()
+    ax.hist(x, bins=bins, color="tab:blue")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    for p, c in ((50, "tab:green"), (99, "tab:orange"), (99.9, "tab:red")):
+        v = float(np.percentile(x, p))
+        ax.axvline(v, color=c, lw=1, label=f"p{p:g} = {v:.0f} us")
+    ax.set_xlabel("lateness of the tick's start after its deadline (us)")
+    ax.set_ylabel("ticks")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.suptitle(f"{title} — real-time pacing at 1 kHz, {len(x)} ticks")
+    return _save(fig, path)

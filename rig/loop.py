@@ -7,7 +7,9 @@ and reaps it, and closes the link and the physics client.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +26,7 @@ from rig.lockstep import run_lockstep
 from rig.metrics import compute_metrics
 from rig.presets import TELEMETRY_LEVEL
 from rig.processes import FirmwareProcess, describe_exit, resolve_firmware
+from rig.realtime import RealtimeStats, run_realtime
 from rig.recorder import Recorder, read_log
 from rig.scenario import Scenario
 from rig.trajectory import SigmoidTrajectory
@@ -53,6 +56,7 @@ class RunResult:
     loop_seconds: float = 0.0
     criteria: list[dict[str, Any]] = field(default_factory=list)
     faults: list[dict[str, Any]] = field(default_factory=list)
+    realtime: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -71,6 +75,8 @@ class RunResult:
             "interrupted": self.interrupted,
             "passed": self.passed,
             "criteria": self.criteria,
+            "mode": "realtime" if self.realtime else "lockstep",
+            "realtime": self.realtime,
             "faults": self.faults,
         }
         d.update(self.metrics)
@@ -165,7 +171,7 @@ class Run:
                  on_progress: Callable[[int, int], None] | None = None,
                  firmware_actions: Sequence[tuple[float, Callable[[FirmwareProcess], None]]] = (),
                  frame_filter: Callable[[int, bytes], tuple[bytes, bool]] | None = None,
-                 estimator: bool = True) -> None:
+                 estimator: bool = True, mode: str = "lockstep", rt_priority: bool = False) -> None:
         self.sc = scenario
         self.out_dir = Path(out_dir)
         self.firmware_spec = firmware
@@ -177,6 +183,11 @@ class Run:
             (round(t * scenario.tick_rate_hz), i, a) for i, (t, a) in enumerate(firmware_actions))
         self.frame_filter = frame_filter
         self.estimator = estimator
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be 'lockstep' or 'realtime', got {mode!r}")
+        self.mode = mode
+        self.rt_priority = rt_priority
+        self.rt_stats: RealtimeStats | None = None
         self.proc: FirmwareProcess | None = None
         self.fault_set: FaultSet | None = None
         self.loop_seconds = 0.0
@@ -213,6 +224,7 @@ class Run:
             self.proc = self._start_firmware(link)
             proc = self.proc
             cfg = LinkConfig(controller=sc.controller.name, control_period_ticks=period,
+                             pacing="REALTIME" if self.mode == "realtime" else "LOCKSTEP",
                              link_timeout_ms=sc.firmware.link_timeout_ms,
                              bad_frame_limit=sc.firmware.bad_frame_limit, tick_rate_hz=sc.tick_rate_hz,
                              telemetry_level=level)
@@ -221,6 +233,10 @@ class Run:
                             alive=(proc.alive if proc else (lambda: True)))
             if isinstance(link, PtyLink):
                 link.release_slave()
+            if self.mode == "realtime" and proc is not None:
+                # the rig takes CPU 1 (rig/realtime.py); keep the firmware off it
+                with contextlib.suppress(OSError):
+                    os.sched_setaffinity(proc.pid, {0})
             plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
             self.fault_set = FaultSet([*sc.faults, *self.faults], sc.seed)
             self.fault_set.bind(device, plant, self.proc)
@@ -289,16 +305,24 @@ class Run:
             firmware_exit_text=describe_exit(code), firmware_stderr=stderr, firmware=fid,
             error=error, interrupted=interrupted, passed=passed, loop_seconds=self.loop_seconds,
             criteria=criteria, faults=self.fault_set.describe() if self.fault_set else [],
+            realtime=self.rt_stats.summary() if self.rt_stats else None,
         )
 
     def _loop(self, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
               rec: Recorder, period: int, dt: float) -> int:
         sc = self.sc
+        est = OnlineEstimator(load_profile(sc.profile), dt, sc.current_sensor) if self.estimator else None
+        if self.mode == "realtime":
+            self.rt_stats = RealtimeStats()
+            return run_realtime(
+                link=link, plant=plant, device=device, traj=traj, rec=rec, proc=self.proc,
+                n_ticks=sc.ticks, tick_rate_hz=sc.tick_rate_hz, period=period,
+                latency=sc.firmware.latency_ticks, faults=self.fault_set, progress=self.on_progress,
+                estimator=est, stats=self.rt_stats, priority=self.rt_priority)
         return run_lockstep(
             link=link, plant=plant, device=device, traj=traj, rec=rec, proc=self.proc,
             n_ticks=sc.ticks, tick_rate_hz=sc.tick_rate_hz, period=period,
             latency=sc.firmware.latency_ticks, command_timeout=sc.firmware.command_timeout_s,
             faults=self.fault_set, actions=[(k, a) for k, _, a in self.firmware_actions],
             frame_filter=self.frame_filter, progress=self.on_progress,
-            estimator=(OnlineEstimator(load_profile(sc.profile), dt, sc.current_sensor)
-                       if self.estimator else None))
+            estimator=est)

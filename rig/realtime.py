@@ -1,0 +1,243 @@
+"""Real-time pacing: the rig steps on the wall clock at the tick rate, as with a real board.
+
+Each tick k has the deadline t0 + k dt (CLOCK_MONOTONIC). The rig sleeps
+until shortly before it and spins the rest (``SPIN_NS``), sends SENSOR(k),
+applies every command that has arrived (the newest one; a command is applied
+when it arrives, at the next tick boundary), steps the plant over [k, k+1)
+and records the tick. Policies, stated:
+
+- **missing command**: when the command answering an owed tick j has not
+  arrived by the start of tick j + 1 + latency, the last command is held and
+  the tick is counted as a miss;
+- **overrun**: simulated time stays exact — no tick is skipped or stretched;
+  a tick whose work ends after the next deadline is counted as an overrun,
+  and the next tick starts late (its lateness shows it).
+
+Lateness (start of the tick's work minus its deadline), round-trip times and
+both counters are reported; they come from the wall clock, so a real-time
+log is not byte-reproducible (a lockstep one is).
+"""
+
+from __future__ import annotations
+
+import array
+import gc
+import os
+import select
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_link import LinkClosedError
+from firmware_link.framing import encode_frame
+from firmware_link.links import StreamLink
+from rig.errors import FirmwareExited
+from rig.estimator import OnlineEstimator
+from rig.faults import FaultSet
+from rig.lockstep import stderr_tail
+from rig.processes import FirmwareProcess, describe_exit
+from rig.recorder import Recorder
+from rig.trajectory import SigmoidTrajectory
+from sim import Plant
+from virtual_device import VirtualDevice
+
+SPIN_NS = 300_000  # spin the last 0.3 ms before a deadline; wait on the link before that
+# SCHED_FIFO is optional (--rt-priority): measured here it made p99 lateness worse (240 us
+# against 47 without), because the spinning rig starves the kernel worker that moves pty
+# data on its CPU; a real board's USB-serial path may differ (docs/performance.md)
+
+
+@dataclass
+class RealtimeStats:
+    lateness_ns: array.array[int] = field(default_factory=lambda: array.array("q"))
+    misses: int = 0
+    overruns: int = 0
+    owed: int = 0
+    scheduler: str = "default"
+
+    def summary(self) -> dict[str, Any]:
+        s = sorted(self.lateness_ns)
+        n = len(s)
+
+        def q(p: float) -> float | None:
+            return s[min(n - 1, int(p * n))] / 1e3 if n else None
+
+        return {"ticks": n, "lateness_us_p50": q(0.5), "lateness_us_p99": q(0.99),
+                "lateness_us_p999": q(0.999), "lateness_us_max": s[-1] / 1e3 if n else None,
+                "misses": self.misses, "owed": self.owed,
+                "miss_rate": self.misses / self.owed if self.owed else 0.0,
+                "overruns": self.overruns, "scheduler": self.scheduler}
+
+
+def set_realtime_priority(cpu: int | None = 1) -> str:
+    """SCHED_FIFO and a CPU where permitted; returns what was obtained, never raises."""
+    got = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        got.append("SCHED_FIFO 50")
+    except (PermissionError, OSError, AttributeError) as err:
+        got.append(f"default scheduler (SCHED_FIFO refused: {err}; run as root or grant CAP_SYS_NICE)")
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            if cpu in os.sched_getaffinity(0):
+                os.sched_setaffinity(0, {cpu})
+                got.append(f"CPU {cpu}")
+        except OSError as err:
+            got.append(f"no affinity ({err})")
+    return ", ".join(got)
+
+
+def restore_priority(saved: tuple[int, Any, set[int]] | None) -> None:
+    if saved is None:
+        return
+    policy, param, cpus = saved
+    try:
+        os.sched_setscheduler(0, policy, param)
+        os.sched_setaffinity(0, cpus)
+    except OSError:
+        pass
+
+
+def run_realtime(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+                 rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
+                 period: int, latency: int, faults: FaultSet | None = None,
+                 progress: Callable[[int, int], None] | None = None,
+                 estimator: OnlineEstimator | None = None, priority: bool = False,
+                 stats: RealtimeStats | None = None) -> int:
+    dt = 1.0 / tick_rate_hz
+    dt_ns = 1_000_000_000 // tick_rate_hz
+    cat = link.catalogue
+    sensor = cat["SENSOR"]
+    sensor_id, sensor_enc = sensor.frame_id, sensor.encode
+    cmd_id, cmd_dec = cat["COMMAND"].frame_id, cat["COMMAND"].decode
+    tref_id, tref_dec = cat["TELEM_REF"].frame_id, cat["TELEM_REF"].decode
+    duty_scale = cat["COMMAND"].scale("duty1", 1)
+    qd_scale = cat["TELEM_REF"].scale("q_d1", 1) * 0.017453292519943295
+    st = stats if stats is not None else RealtimeStats()
+    lstats = link.stats
+    perf = time.perf_counter_ns
+    mono = time.monotonic_ns
+    sleep = time.sleep
+    j1, j2 = device.joints
+    b1, b2, m1, m2 = j1.bridge, j2.bridge, j1.motor, j2.motor
+    sent_ns = [0] * 4096
+    saved = None
+    if priority:
+        try:
+            saved = (os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0))
+        except OSError:
+            saved = None
+        st.scheduler = set_realtime_priority()
+
+    duty1 = duty2 = 0.0
+    en1: float = 0
+    en2: float = 0
+    cmd_tick = -1
+    fw_state: float = 0
+    fw_faults: float = 0
+    qd1 = qd2 = 0.0
+    last_answered = -1
+
+    def exited(k: int) -> FirmwareExited:
+        code = proc.wait(1.0) if proc else None
+        return FirmwareExited(f"the firmware exited at tick {k} ({describe_exit(code)})"
+                              + stderr_tail(proc), code, k)
+
+    inbox: list[tuple[int, bytes, int]] = []  # (id, payload, arrival ns)
+    fd = link.fileno() if hasattr(link, "fileno") else None
+    rlist = [fd] if fd is not None else []
+    recv = link.recv
+
+    def drain() -> None:
+        try:
+            got = recv(0.0)
+        except LinkClosedError:
+            raise exited(-1) from None
+        if got:
+            now = perf()
+            inbox.extend((mid, payload, now) for mid, payload in got)
+
+    gc.collect()
+    gc.disable()  # no collector pauses inside the paced loop; re-enabled after it
+    t0 = mono() + 2 * dt_ns
+    try:
+        for k in range(n_ticks):
+            deadline = t0 + k * dt_ns
+            # hybrid wait: sleep to SPIN_NS before the deadline, then spin, reading the link
+            # meanwhile so that a command's arrival time (its round trip) is measured to the us
+            left = deadline - mono()
+            while left > SPIN_NS:
+                if fd is None:
+                    sleep((left - SPIN_NS) / 1e9)
+                elif select.select(rlist, (), (), (left - SPIN_NS) / 1e9)[0]:
+                    drain()  # woken by data: its arrival time is its round trip
+                left = deadline - mono()
+            while mono() < deadline:
+                drain()
+            st.lateness_ns.append(mono() - deadline)
+            if faults:
+                faults.begin_tick(k, k * dt, None)
+            q, dq = plant.q, plant.dq
+            i1, i2 = m1.current, m2.current
+            adc = device.sample(q)
+            if faults:
+                adc = faults.adc(k, k * dt, adc)
+            diag = device.status_bits()
+            sent_ns[k & 0xFFF] = perf()
+            try:
+                link.send_framed(encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc)))
+            except LinkClosedError:
+                raise exited(k) from None
+            drain()
+            # apply what has arrived: the newest command wins, when it arrives
+            msgs, inbox[:] = list(inbox), []
+            for mid, payload, arrived in msgs:
+                if mid == cmd_id:
+                    c = cmd_dec(payload)
+                    echo = int(c[0])
+                    lstats.rtt_ns.append(arrived - sent_ns[echo])
+                    ahead = (k - echo) & 0xFFF
+                    answered = k - ahead
+                    if answered > last_answered:
+                        last_answered = answered
+                        cmd_tick = answered
+                        fw_state, fw_faults = c[1], c[6]
+                        duty1, duty2 = c[2] * duty_scale, c[3] * duty_scale
+                        en1, en2 = c[4], c[5]
+                elif mid == tref_id:
+                    r = tref_dec(payload)
+                    qd1, qd2 = r[2] * qd_scale, r[3] * qd_scale
+            # the command owed for this tick's step is that of tick k - 1 - latency + 1 = k - latency
+            owed_tick = k - max(latency, 1)
+            if owed_tick >= 0 and owed_tick % period == 0:
+                st.owed += 1
+                if last_answered < owed_tick:
+                    st.misses += 1  # hold the last command
+                    lstats.drops += 1
+            if proc is not None and not proc.alive():
+                raise exited(k)
+            v1, c1 = b1.output(duty1, en1 == 1)
+            v2, c2 = b2.output(duty2, en2 == 1)
+            tau = (m1.step(v1, c1, dq[0]), m2.step(v2, c2, dq[1]))
+            plant.step(tau)
+            (r1, r2), _ = traj(k * dt)
+            te, tf, ee = plant.tau_ext, plant.tau_friction, plant.ee
+            e = estimator.step(adc) if estimator is not None else (0.0, 0.0, 0.0, 0.0)
+            rec.tick(k * 1_000_000_000 // tick_rate_hz, (
+                k, k * dt, q[0], q[1], dq[0], dq[1], r1, r2, tau[0], tau[1], te[0], te[1],
+                tf[0], tf[1], ee[0], ee[1], ee[2], i1, i2, v1, v2, adc[0], adc[1], adc[2], adc[3],
+                1, diag, duty1, duty2, en1, en2, cmd_tick, fw_state, fw_faults,
+                qd1, qd2, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, e[0], e[1], e[2], e[3],
+                0, lstats.tx_frames, lstats.rx_frames, link.decoder.bad_frames, lstats.drops,
+            ))
+            if mono() > deadline + dt_ns:
+                st.overruns += 1
+            if progress is not None and k % 1000 == 0:
+                progress(k, n_ticks)
+    finally:
+        gc.enable()
+        restore_priority(saved)
+    if progress is not None:
+        progress(n_ticks, n_ticks)
+    return n_ticks
