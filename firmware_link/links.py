@@ -57,7 +57,8 @@ class LinkStats:
         self.drops = 0
         #: commands that arrived for an older tick than the one awaited
         self.late = 0
-        #: round-trip times, SENSOR(k) written -> COMMAND(k) consumed (ns, wall clock);
+        #: round-trip times, SENSOR(k) written -> COMMAND(k) consumed (ns, wall clock), the
+        #: newest 65536 to 131071 of them (record_rtt);
         #: in the pipelined lockstep loop SENSOR(k) leaves a tick early, so this
         #: includes up to one loop period of queueing
         self.rtt_ns = array.array("q")
@@ -69,6 +70,15 @@ class LinkStats:
     @property
     def bad_frames(self) -> int:
         return self._decoder.bad_frames if self._decoder else 0
+
+    #: round trips kept: the newest, so that a long run's memory stays flat
+    RTT_KEEP = 1 << 16
+
+    def record_rtt(self, ns: int) -> None:
+        rtt = self.rtt_ns
+        rtt.append(ns)
+        if len(rtt) >= 2 * self.RTT_KEEP:
+            del rtt[: self.RTT_KEEP]
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {

@@ -84,7 +84,7 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     tau_scale = cat["TELEM_CTRL"].scale("tau1", 1)
     s_scale = cat["TELEM_CTRL"].scale("s1", 1)
     stats = link.stats
-    rtt = stats.rtt_ns
+    record_rtt = stats.record_rtt
     send_framed = link.send_framed
     recv = link.recv
     perf = time.perf_counter_ns
@@ -138,7 +138,7 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                     c = cmd_dec(payload)
                     ahead = (int(c[0]) - want) & 0xFFF
                     if ahead == 0:
-                        rtt.append(perf() - t_sent)
+                        record_rtt(perf() - t_sent)
                         drops_in_a_row = 0
                         return c
                     if ahead < 0x800:  # the answer to a later tick: ours was lost

@@ -196,7 +196,7 @@ def run_realtime(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                 if mid == cmd_id:
                     c = cmd_dec(payload)
                     echo = int(c[0])
-                    lstats.rtt_ns.append(arrived - sent_ns[echo])
+                    lstats.record_rtt(arrived - sent_ns[echo])
                     ahead = (k - echo) & 0xFFF
                     answered = k - ahead
                     if answered > last_answered:
