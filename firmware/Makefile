@@ -21,7 +21,7 @@ CORE_OBJ := $(patsubst %.c,$(BUILD)/%.o,$(CORE))
 
 all: $(BUILD)/orthosis $(BUILD)/echo $(BUILD)/libfwcore.so
 
-$(BUILD)/orthosis: $(CORE_OBJ) $(BUILD)/port/host/main.o
+$(BUILD)/orthosis: $(CORE_OBJ) $(BUILD)/port/host/main.o $(BUILD)/port/host/slcan.o
 	$(CC) $(LDOPT) -o $@ $^ $(LDLIBS)
 
 $(BUILD)/echo: $(BUILD)/tools/echo.o
@@ -43,4 +43,4 @@ clean:
 	rm -rf build
 
 .PHONY: all gen clean
--include $(CORE_OBJ:.o=.d) $(BUILD)/port/host/main.d $(BUILD)/tools/echo.d
+-include $(CORE_OBJ:.o=.d) $(BUILD)/port/host/main.d $(BUILD)/port/host/slcan.d $(BUILD)/tools/echo.d

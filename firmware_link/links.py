@@ -138,6 +138,14 @@ class Link(ABC):
         """Queue one message for the firmware."""
 
     @abstractmethod
+    def encode(self, msg_id: int, payload: bytes) -> bytes:
+        """One message as this link's wire unit (what link faults act on)."""
+
+    @abstractmethod
+    def send_framed(self, frame: bytes, n_frames: int = 1) -> None:
+        """Write wire units built by ``encode`` (possibly several, possibly damaged)."""
+
+    @abstractmethod
     def recv(self, timeout: float | None) -> list[Message]:
         """Messages that arrive within ``timeout`` s (returns at the first batch; [] on timeout)."""
 
@@ -216,6 +224,10 @@ class StreamLink(Link):
 
     @abstractmethod
     def _read(self, timeout: float | None) -> bytes: ...
+
+    def encode(self, msg_id: int, payload: bytes) -> bytes:
+        """One message as this link's wire unit (a COBS frame)."""
+        return encode_frame(msg_id, payload)
 
     def send(self, msg_id: int, payload: bytes) -> None:
         frame = encode_frame(msg_id, payload)
@@ -343,10 +355,14 @@ class PySerialLink(StreamLink):
 _PYSERIAL_SCHEMES = ("loop", "socket", "rfc2217", "spy", "alt", "hwgrep")
 
 
-def open_link(url: str, catalogue: Catalogue | None = None) -> StreamLink:
-    """Open a link from its URL (grammar in the module docstring)."""
+def open_link(url: str, catalogue: Catalogue | None = None) -> Any:
+    """Open a link from its URL (grammar in the module docstring; CAN in can_link.py)."""
     if url in ("pty", "pty://"):
         return PtyLink(catalogue)
+    if url == "can" or url.startswith("can://"):
+        from firmware_link.can_link import open_can
+
+        return open_can(url, catalogue)
     parts = urlsplit(url)
     scheme = parts.scheme
     opts = dict(parse_qsl(parts.query, keep_blank_values=True))

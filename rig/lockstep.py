@@ -33,8 +33,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from firmware_link import LinkClosedError
-from firmware_link.framing import BAD_FRAME, encode_frame
-from firmware_link.links import StreamLink
+from firmware_link.framing import BAD_FRAME
+from firmware_link.links import Link
 from rig.errors import FirmwareExited, FirmwareStalled
 from rig.estimator import OnlineEstimator
 from rig.faults import FaultSet
@@ -57,7 +57,7 @@ def stderr_tail(proc: FirmwareProcess | None) -> str:
     return ("; its last stderr lines:\n  " + "\n  ".join(lines)) if lines else ""
 
 
-def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+def run_lockstep(*, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
                  rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
                  period: int, latency: int, command_timeout: float,
                  faults: FaultSet | None = None,
@@ -68,6 +68,7 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     """Run ``n_ticks`` ticks; return the number run. Raises FirmwareExited/Stalled."""
     dt = 1.0 / tick_rate_hz
     cat = link.catalogue
+    link_encode = link.encode
     sensor = cat["SENSOR"]
     sensor_id, sensor_enc = sensor.frame_id, sensor.encode
     clock_id, clock_enc = cat["CLOCK"].frame_id, cat["CLOCK"].encode
@@ -204,11 +205,11 @@ def run_lockstep(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
         if faults:
             adc = faults.adc(k, k * dt, adc)
         diag = status_bits()
-        frame = encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
+        frame = link_encode(sensor_id, sensor_enc(k & 0xFFF, diag, *adc))
         expect: int | None = k
         delivered = True
         if link_faults and faults is not None:
-            frame, expect, delivered = faults.link(k, frame, encode_frame(clock_id, clock_enc(k & 0xFFF, 1)))
+            frame, expect, delivered = faults.link(k, frame, link_encode(clock_id, clock_enc(k & 0xFFF, 1)))
         if frame_filter is not None:
             frame, answer = frame_filter(k, frame)
             if not answer:

@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from firmware_link import load_catalogue, open_link
-from firmware_link.links import PtyLink, StreamLink
+from firmware_link.can_link import SlcanPtyLink
+from firmware_link.links import Link, PtyLink
 from rig.errors import FirmwareExited, FirmwareStalled
 from rig.estimator import OnlineEstimator, device_model, kf_params_for
 from rig.faults import Fault, FaultSet, parse_fault
@@ -193,7 +194,11 @@ class Run:
         self.loop_seconds = 0.0
 
     # -- set-up ------------------------------------------------------------
-    def _start_firmware(self, link: StreamLink) -> FirmwareProcess | None:
+    def _start_firmware(self, link: Link) -> FirmwareProcess | None:
+        if isinstance(link, SlcanPtyLink):  # the native firmware on CAN: SLCAN on the pty's other end
+            binary = resolve_firmware(self.firmware_spec)
+            return FirmwareProcess([str(binary), "--fd", str(link.master), "--protocol", "slcan"],
+                                   stderr_path=self.out_dir / "firmware.stderr.log", pass_fds=(link.master,))
         if not isinstance(link, PtyLink):
             return None  # a real board: nothing to start
         binary = resolve_firmware(self.firmware_spec)
@@ -210,7 +215,7 @@ class Run:
         device = VirtualDevice(profile, dt, sc.seed, sc.current_sensor)
         log_path = self.out_dir / "run.mcap"
         wall0 = time.perf_counter()
-        link: StreamLink | None = None
+        link: Link | None = None
         plant: Plant | None = None
         rec: Recorder | None = None
         fid: FirmwareIdentity | None = None
@@ -233,6 +238,8 @@ class Run:
                             alive=(proc.alive if proc else (lambda: True)))
             if isinstance(link, PtyLink):
                 link.release_slave()
+            elif isinstance(link, SlcanPtyLink):
+                link.release_master()
             if self.mode == "realtime" and proc is not None:
                 # the rig takes CPU 1 (rig/realtime.py); keep the firmware off it
                 with contextlib.suppress(OSError):
@@ -284,6 +291,8 @@ class Run:
             if plant:
                 plant.close()
         wall = time.perf_counter() - wall0
+        if link is not None and hasattr(link.stats, "sim_seconds"):
+            link.stats.sim_seconds = ticks_done * dt  # CAN: bus load over simulated time
         stderr = self.proc.last_lines() if self.proc else []
         metrics: dict[str, Any] = {}
         if log_path.exists():
@@ -308,7 +317,7 @@ class Run:
             realtime=self.rt_stats.summary() if self.rt_stats else None,
         )
 
-    def _loop(self, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+    def _loop(self, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
               rec: Recorder, period: int, dt: float) -> int:
         sc = self.sc
         est = OnlineEstimator(load_profile(sc.profile), dt, sc.current_sensor) if self.estimator else None

@@ -56,7 +56,8 @@ def resolve_firmware(spec: str | Path | None) -> Path:
 class FirmwareProcess:
     """One running firmware; its stderr is kept (last lines) and saved to a file."""
 
-    def __init__(self, argv: list[str], stderr_path: Path | None = None, keep_lines: int = 20) -> None:
+    def __init__(self, argv: list[str], stderr_path: Path | None = None, keep_lines: int = 20,
+                 pass_fds: tuple[int, ...] = ()) -> None:
         self.argv = argv
         env = dict(os.environ)
         # a sanitizer report must end the process with a visible status
@@ -65,7 +66,7 @@ class FirmwareProcess:
         try:
             self.proc = subprocess.Popen(
                 argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                start_new_session=True, env=env,
+                start_new_session=True, env=env, pass_fds=pass_fds,
             )
         except OSError as err:
             raise FirmwareError(f"cannot start firmware {argv[0]}: {err}") from err

@@ -30,8 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_link import LinkClosedError
-from firmware_link.framing import encode_frame
-from firmware_link.links import StreamLink
+from firmware_link.links import Link
 from rig.errors import FirmwareExited
 from rig.estimator import OnlineEstimator
 from rig.faults import FaultSet
@@ -99,7 +98,7 @@ def restore_priority(saved: tuple[int, Any, set[int]] | None) -> None:
         pass
 
 
-def run_realtime(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
                  rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
                  period: int, latency: int, faults: FaultSet | None = None,
                  progress: Callable[[int, int], None] | None = None,
@@ -108,6 +107,7 @@ def run_realtime(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
     dt = 1.0 / tick_rate_hz
     dt_ns = 1_000_000_000 // tick_rate_hz
     cat = link.catalogue
+    link_encode = link.encode
     sensor = cat["SENSOR"]
     sensor_id, sensor_enc = sensor.frame_id, sensor.encode
     cmd_id, cmd_dec = cat["COMMAND"].frame_id, cat["COMMAND"].decode
@@ -186,7 +186,7 @@ def run_realtime(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
             diag = device.status_bits()
             sent_ns[k & 0xFFF] = perf()
             try:
-                link.send_framed(encode_frame(sensor_id, sensor_enc(k & 0xFFF, diag, *adc)))
+                link.send_framed(link_encode(sensor_id, sensor_enc(k & 0xFFF, diag, *adc)))
             except LinkClosedError:
                 raise exited(k) from None
             drain()
@@ -229,7 +229,7 @@ def run_realtime(*, link: StreamLink, plant: Plant, device: VirtualDevice, traj:
                 tf[0], tf[1], ee[0], ee[1], ee[2], i1, i2, v1, v2, adc[0], adc[1], adc[2], adc[3],
                 1, diag, duty1, duty2, en1, en2, cmd_tick, fw_state, fw_faults,
                 qd1, qd2, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, e[0], e[1], e[2], e[3],
-                0, lstats.tx_frames, lstats.rx_frames, link.decoder.bad_frames, lstats.drops,
+                0, lstats.tx_frames, lstats.rx_frames, lstats.bad_frames, lstats.drops,
             ))
             if mono() > deadline + dt_ns:
                 st.overruns += 1

@@ -4,6 +4,12 @@
  * and passes the slave's path:
  *
  *     orthosis --device /dev/pts/7 [--quiet]
+ *     orthosis --fd 3 --protocol slcan [--quiet]
+ *
+ * --protocol serial (default) is COBS+CRC framing (docs/protocol.md); slcan
+ * carries the same messages as CAN frames in Lawicel text (slcan.h), the way
+ * python-can's slcan interface talks to a USB-CAN adapter. --fd uses an
+ * already open descriptor (the rig passes the master side of a pty).
  *
  * Clock: CLOCK_MONOTONIC, used only by the wall-clock watchdog (fw_poll);
  * the control loop is driven by the rig's ticks. Exits 0 when the rig
@@ -29,13 +35,15 @@
 
 #include "../../core/frame.h"
 #include "../../core/fw.h"
+#include "slcan.h"
 
 typedef struct {
     int fd;
-    uint8_t tx[1024];
+    uint8_t tx[2048];
     size_t tx_n;
     fw_t fw;
     int quiet;
+    int slcan;
 } host_t;
 
 static volatile sig_atomic_t g_stop = 0;
@@ -56,10 +64,14 @@ static uint32_t now_us(void)
 static hal_status_t host_send(void *ctx, uint16_t id, const uint8_t *payload, size_t len)
 {
     host_t *h = (host_t *)ctx;
-    if (h->tx_n + FRAME_MAX_ENCODED > sizeof(h->tx)) {
+    if (h->tx_n + 32u > sizeof(h->tx)) {
         return HAL_ERR_FULL;
     }
-    h->tx_n += frame_encode(id, payload, len, &h->tx[h->tx_n]);
+    if (h->slcan) {
+        h->tx_n += slcan_encode(id, payload, len, (char *)&h->tx[h->tx_n], sizeof(h->tx) - h->tx_n);
+    } else {
+        h->tx_n += frame_encode(id, payload, len, &h->tx[h->tx_n]);
+    }
     return HAL_OK;
 }
 
@@ -84,6 +96,16 @@ static void on_frame(void *ctx, uint16_t id, const uint8_t *payload, size_t len)
 {
     host_t *h = (host_t *)ctx;
     (void)fw_on_message(&h->fw, id, payload, len, now_us());
+}
+
+static void on_slcan_reply(void *ctx, const char *text)
+{
+    host_t *h = (host_t *)ctx;
+    size_t n = strlen(text);
+    if (h->tx_n + n <= sizeof(h->tx)) {
+        memcpy(&h->tx[h->tx_n], text, n);
+        h->tx_n += n;
+    }
 }
 
 static void on_frame_error(void *ctx)
@@ -123,23 +145,36 @@ int main(int argc, char **argv)
 {
     static host_t h;
     static frame_decoder_t dec;
+    static slcan_decoder_t sdec;
     fw_io_t io;
     const char *device = NULL;
+    int fd_arg = -1;
     struct sigaction sa;
     int i;
 
     for (i = 1; i < argc; ++i) {
         if (strcmp(argv[i], "--device") == 0 && i + 1 < argc) {
             device = argv[++i];
+        } else if (strcmp(argv[i], "--fd") == 0 && i + 1 < argc) {
+            fd_arg = atoi(argv[++i]);
+        } else if (strcmp(argv[i], "--protocol") == 0 && i + 1 < argc) {
+            const char *proto = argv[++i];
+            if (strcmp(proto, "slcan") == 0) {
+                h.slcan = 1;
+            } else if (strcmp(proto, "serial") != 0) {
+                fprintf(stderr, "orthosis: unknown protocol %s (serial, slcan)\n", proto);
+                return 2;
+            }
         } else if (strcmp(argv[i], "--quiet") == 0) {
             h.quiet = 1;
         } else {
-            fprintf(stderr, "usage: %s --device PATH [--quiet]\n", argv[0]);
+            fprintf(stderr, "usage: %s (--device PATH | --fd N) [--protocol serial|slcan] [--quiet]\n",
+                    argv[0]);
             return 2;
         }
     }
-    if (device == NULL) {
-        fprintf(stderr, "usage: %s --device PATH [--quiet]\n", argv[0]);
+    if (device == NULL && fd_arg < 0) {
+        fprintf(stderr, "usage: %s (--device PATH | --fd N) [--protocol serial|slcan] [--quiet]\n", argv[0]);
         return 2;
     }
 #ifdef __linux__
@@ -151,7 +186,7 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
 
-    h.fd = open_device(device);
+    h.fd = fd_arg >= 0 ? fd_arg : open_device(device);
     if (h.fd < 0) {
         fprintf(stderr, "orthosis: cannot open %s: %s\n", device, strerror(errno));
         return 3;
@@ -162,9 +197,11 @@ int main(int argc, char **argv)
     h.fw.on_event = on_event;
     h.fw.event_ctx = &h;
     frame_decoder_init(&dec, on_frame, on_frame_error, &h);
+    slcan_init(&sdec, on_frame, on_frame_error, on_slcan_reply, &h);
     if (!h.quiet) {
-        fprintf(stderr, "orthosis: firmware %u.%u.%u, protocol %u, on %s\n", FW_VERSION_MAJOR,
-                FW_VERSION_MINOR, FW_VERSION_PATCH, FW_PROTOCOL_VERSION, device);
+        fprintf(stderr, "orthosis: firmware %u.%u.%u, protocol %u, %s on %s\n", FW_VERSION_MAJOR,
+                FW_VERSION_MINOR, FW_VERSION_PATCH, FW_PROTOCOL_VERSION, h.slcan ? "slcan" : "serial",
+                device ? device : "an inherited descriptor");
     }
 
     while (!g_stop) {
@@ -185,7 +222,11 @@ int main(int argc, char **argv)
             uint8_t buf[512];
             const ssize_t n = read(h.fd, buf, sizeof(buf));
             if (n > 0) {
-                frame_decoder_feed(&dec, buf, (size_t)n);
+                if (h.slcan) {
+                    slcan_feed(&sdec, buf, (size_t)n);
+                } else {
+                    frame_decoder_feed(&dec, buf, (size_t)n);
+                }
             } else if (n == 0 || errno == EIO) {
                 break; /* the rig closed its end */
             } else if (errno != EINTR && errno != EAGAIN) {
