@@ -113,6 +113,22 @@ class CanLink(Link):
         self.bitrate = bitrate
         self._stats = CanStats(bitrate)
         self._lengths = self.catalogue.lengths
+        #: simulated time (s) stamped on logged frames; the loop sets it every tick
+        self.now = 0.0
+        self._log: Any = None
+
+    def start_log(self, path: str) -> None:
+        """Log every frame, both ways, in candump -L format (python-can's CanutilsLogWriter),
+        stamped with simulated time: python-can's readers and cantools' decoders read it."""
+        import can
+
+        self._log = can.io.CanutilsLogWriter(path, channel="can0")
+
+    def _log_frame(self, msg_id: int, payload: bytes, rx: bool) -> None:
+        import can
+
+        self._log.on_message_received(can.Message(timestamp=self.now, arbitration_id=msg_id, data=payload,
+                                                  is_extended_id=False, is_rx=rx, channel="can0"))
 
     @property
     def stats(self) -> CanStats:
@@ -132,6 +148,8 @@ class CanLink(Link):
         st.tx_frames += 1
         st.tx_bytes += len(payload)
         st.bits += frame_bits(len(payload))
+        if self._log is not None:
+            self._log_frame(msg_id, payload, False)
 
     def send(self, msg_id: int, payload: bytes) -> None:
         self._send_message(msg_id, payload)
@@ -152,6 +170,8 @@ class CanLink(Link):
                 if not msg.is_error_frame and not msg.is_remote_frame:
                     out.append((msg.arbitration_id, bytes(msg.data)))
                     self._stats.bits += frame_bits(len(msg.data))
+                    if self._log is not None:
+                        self._log_frame(msg.arbitration_id, bytes(msg.data), True)
                 msg = self.bus.recv(0.0)
         except (can.CanError, OSError) as err:
             raise LinkClosedError(f"{self.url}: the other end closed ({err})") from err
@@ -165,6 +185,9 @@ class CanLink(Link):
 
     def close(self) -> None:
         if not self.closed:
+            if self._log is not None:
+                self._log.stop()
+                self._log = None
             with contextlib.suppress(Exception):  # closing is best effort
                 self.bus.shutdown()
         super().close()

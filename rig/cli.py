@@ -161,7 +161,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from rig.reproduce import DOC, as_json, reproduce
 
     rows = reproduce(Path(args.out), Path(args.doc) if args.doc else DOC, firmware=args.firmware,
-                     only=args.cases, progress=not args.json)
+                     only=args.cases, progress=not args.json, link=args.link)
     if args.json:
         print(json.dumps(as_json(rows), indent=2))
     else:
@@ -173,8 +173,8 @@ def cmd_verify_safety(args: argparse.Namespace) -> int:
     from rig.safety import DOC, verify, write_document
 
     results = verify(Path(args.out), seed=args.seed, firmware=args.firmware, only=args.sr,
-                     progress=not args.json)
-    if args.sr is None:
+                     progress=not args.json, link=args.link)
+    if args.sr is None and args.link == "pty":
         write_document(results, Path(args.doc) if args.doc else DOC, seed=args.seed)
     if args.json:
         keys = ("sr", "fault", "reaction_ms", "deadline_ms", "passed")
@@ -283,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--doc", default=None, help="the document to write (default docs/reproduction.md)")
     rp.add_argument("--cases", default=None, help="only the cases matching this glob, e.g. 'seed2_*'")
     rp.add_argument("--firmware", default=None)
+    rp.add_argument("--link", default="pty", help="pty (default) or can")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=cmd_reproduce)
 
@@ -293,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="only this requirement, e.g. SR-4 (the document is not written)")
     vs.add_argument("--doc", default=None, help="the document to write (default docs/safety.md)")
     vs.add_argument("--firmware", default=None)
+    vs.add_argument("--link", default="pty", help="pty (default) or can (SR-7 is serial-only); "
+                    "the document is written for pty")
     vs.add_argument("--json", action="store_true")
     vs.set_defaults(func=cmd_verify_safety)
 

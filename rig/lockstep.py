@@ -196,8 +196,12 @@ def run_lockstep(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
                 "tau_ext1": te[0], "tau_ext2": te[1], "current1": m1.current, "current2": m2.current,
                 "fw_state": float(fw_state), "w": w}
 
+    stamp = hasattr(link, "now")  # a CAN link stamps its traffic log with simulated time
+
     def prepare(k: int) -> tuple[Any, ...]:
         """Sample the plant at tick k (faults applied) and build what goes on the wire."""
+        if stamp:
+            link.now = k * dt  # type: ignore[attr-defined]
         if faults:
             faults.begin_tick(k, k * dt, live)
         q = plant.q

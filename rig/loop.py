@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_link import load_catalogue, open_link
-from firmware_link.can_link import SlcanPtyLink
+from firmware_link.can_link import CanLink, SlcanPtyLink
 from firmware_link.links import Link, PtyLink
 from rig.errors import FirmwareExited, FirmwareStalled
 from rig.estimator import OnlineEstimator, device_model, kf_params_for
@@ -226,6 +226,8 @@ class Run:
             link = open_link(self.link_url, cat)
             level = TELEMETRY_LEVEL[sc.controller.name]
             link.check_bandwidth(sc.tick_rate_hz, period, level)
+            if isinstance(link, CanLink):
+                link.start_log(str(self.out_dir / "can.log"))
             self.proc = self._start_firmware(link)
             proc = self.proc
             cfg = LinkConfig(controller=sc.controller.name, control_period_ticks=period,

@@ -90,14 +90,15 @@ def seed2_error_pct(log: Log, end: float = SEED2_END) -> float:
     return float(100.0 * e.mean() / np.abs(t["q_ref"][sel, 0]).max())
 
 
-def run_case(case: Case, out_dir: Path, firmware: str | None) -> tuple[dict[str, Any], Log]:
+def run_case(case: Case, out_dir: Path, firmware: str | None,
+             link: str = "pty") -> tuple[dict[str, Any], Log]:
     sc = load_scenario(case.scenario)
     sc.controller.name = case.controller
     sc.controller.preset = case.preset
     sc.controller.params = {**NO_SUPERVISORS, **case.params}
     sc.controller.differentiator = case.differentiator
     sc.firmware.control_period_ms = case.period_ms
-    res = Run(sc, out_dir / case.name, firmware=firmware).execute()
+    res = Run(sc, out_dir / case.name, firmware=firmware, link=link).execute()
     if res.error:
         raise RuntimeError(f"{case.name}: {res.error}")
     log = read_log(res.log)
@@ -376,7 +377,7 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
 
 
 def reproduce(out_dir: Path, doc: Path = DOC, firmware: str | None = None, only: str | None = None,
-              progress: bool = True) -> list[dict[str, Any]]:
+              progress: bool = True, link: str = "pty") -> list[dict[str, Any]]:
     todo = [c for c in cases() if only is None or fnmatch.fnmatch(c.name, only)]
     if not todo:
         raise ValueError(f"no case matches {only!r}; cases: {', '.join(c.name for c in cases())}")
@@ -386,7 +387,7 @@ def reproduce(out_dir: Path, doc: Path = DOC, firmware: str | None = None, only:
         if progress:
             sys.stderr.write(f"  [{i}/{len(todo)}] {case.name}\n")
             sys.stderr.flush()
-        row, log = run_case(case, out_dir, firmware)
+        row, log = run_case(case, out_dir, firmware, link)
         rows.append(row)
         logs[case.name] = log
     figdir = doc.parent / "figures"

@@ -115,8 +115,13 @@ def scenario_for(req: Requirement, t: float) -> Scenario:
     return sc
 
 
+#: on CAN the controllers discard a corrupted frame (its CRC), so the firmware never sees
+#: garbage: SR-7 concerns the serial link only; a lost frame on CAN is SR-4's
+SERIAL_ONLY = {"SR-7"}
+
+
 def verify(out_dir: Path, seed: int = 1, firmware: str | None = None, only: str | None = None,
-           progress: bool = True) -> list[dict[str, Any]]:
+           progress: bool = True, link: str = "pty") -> list[dict[str, Any]]:
     rng = np.random.default_rng(seed)
     results = []
     for req in REQUIREMENTS:
@@ -124,10 +129,12 @@ def verify(out_dir: Path, seed: int = 1, firmware: str | None = None, only: str 
         t = round(float(rng.uniform(lo, hi)), 3)  # drawn for every SR: the seed fixes them all
         if only is not None and req.sr != only:
             continue
+        if link != "pty" and link.startswith("can") and req.sr in SERIAL_ONLY:
+            continue
         if progress:
             sys.stderr.write(f"  {req.sr} {req.title}: hazard at {t:.3f} s\n")
         sc = scenario_for(req, t)
-        res = Run(sc, out_dir / req.sr, firmware=firmware).execute()
+        res = Run(sc, out_dir / req.sr, firmware=firmware, link=link).execute()
         row: dict[str, Any] = {"sr": req.sr, "title": req.title,
                                "fault": sc.faults[0].spec if sc.faults else f"therapy/fixture: {req.trigger}",
                                "onset_s": t, "deadline_ms": req.deadline_ms, "reaction_ms": None,

@@ -74,3 +74,74 @@ def test_killing_the_firmware_over_can(asan_firmware: Path, tmp_path: Path) -> N
     res = run.execute()
     assert res.error is not None and "SIGKILL" in res.error
     assert read_log(res.log).complete
+
+
+@pytest.mark.firmware
+def test_can_log_decodes_with_cantools(asan_firmware: Path, tmp_path: Path) -> None:
+    import can
+
+    sc = load_scenario("lateral_bending")
+    sc.duration = 1.0
+    res = Run(sc, tmp_path, firmware=asan_firmware, link="can").execute()
+    assert res.error is None
+    per_tick: dict[str, set[int]] = {"SENSOR": set(), "COMMAND": set()}
+    counts = {"SENSOR": 0, "COMMAND": 0}
+    for msg in can.io.CanutilsLogReader(str(tmp_path / "can.log")):
+        name = CAT.db.get_message_by_frame_id(msg.arbitration_id).name
+        decoded = CAT.db.decode_message(msg.arbitration_id, msg.data)
+        if name == "SENSOR":
+            per_tick["SENSOR"].add(int(decoded["tick"]))
+            counts["SENSOR"] += 1
+        elif name == "COMMAND":
+            per_tick["COMMAND"].add(int(decoded["tick_echo"]))
+            counts["COMMAND"] += 1
+    # one SENSOR and one COMMAND per tick, every tick
+    assert counts == {"SENSOR": 1000, "COMMAND": 1000}
+    assert per_tick["SENSOR"] == per_tick["COMMAND"] == set(range(1000))
+
+
+@pytest.mark.firmware
+@pytest.mark.parametrize(("spec", "check"), [
+    # a dropped frame: CLOCK instead, the firmware's clock runs on
+    ("link:drop=1@0.5s-0.52s",
+     lambda t: (t["sensor_sent"][500:520] == 0).all() and (t["fw_state"][2:] == 1).all()),
+    # a corrupted frame is discarded as a CRC error would be: never answered, the loop goes on
+    ("link:corrupt=0.1@0.5s-1s",
+     lambda t: (t["fw_state"][2:] == 1).all() and t["fw_bad_frames"][-1] == 0),
+    # duplicates: one answer a tick
+    ("link:duplicate=1@0.5s-1s", lambda t: (t["cmd_tick"][501:1000] == range(500, 999)).all()),
+    # delay by 3 ticks
+    ("link:delay=3@0.5s-1s",
+     lambda t: (t["cmd_tick"][510:990] == [k - 1 - 3 for k in range(510, 990)]).all()),
+    # bus-off longer than the 50 ms timeout: the firmware's link-silence safe state
+    ("link:disconnect@0.5s-0.7s", lambda t: t["fw_state"][701] == 2 and t["fw_faults"][701] & 1),
+])
+def test_can_faults_reach_the_firmware(asan_firmware: Path, tmp_path: Path, spec: str,
+                                       check) -> None:  # type: ignore[no-untyped-def]
+    from rig.faults import parse_fault
+
+    sc = load_scenario("lateral_bending")
+    sc.duration = 1.5
+    res = Run(sc, tmp_path, firmware=asan_firmware, link="can", faults=[parse_fault(spec)]).execute()
+    assert res.error is None, res.error
+    assert check(read_log(res.log).ticks)
+
+
+@pytest.mark.firmware
+def test_safety_requirements_hold_over_can(asan_firmware: Path, tmp_path: Path) -> None:
+    from rig.safety import verify
+
+    results = verify(tmp_path, firmware=str(asan_firmware), link="can", progress=False)
+    assert [r["sr"] for r in results] == ["SR-1", "SR-2", "SR-3", "SR-4", "SR-5", "SR-6"]  # SR-7: serial
+    assert all(r["passed"] for r in results), results
+
+
+@pytest.mark.firmware
+def test_a_controller_comparison_over_can_equals_serial(asan_firmware: Path, tmp_path: Path) -> None:
+    from rig.reproduce import cases, run_case
+
+    case = next(c for c in cases() if c.name == "fig8_fast_impedance_1ms")
+    rows = {link: run_case(case, tmp_path / link, str(asan_firmware), link)[0]
+            for link in ("pty", "can")}
+    for key in ("rmse_deg", "max_err_deg", "energy", "chattering_tv", "peak_interaction_nm"):
+        assert rows["can"][key] == rows["pty"][key], key
