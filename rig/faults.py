@@ -163,6 +163,16 @@ def parse_fault(spec: str, when: Condition | None = None) -> Fault:
     return Fault(target, kind, value, schedule, spec.strip())
 
 
+def _serial_garbage(rng: Any) -> bytes:
+    return bytes(rng.integers(1, 256, size=8, dtype=np.uint8)) + b"\x00"
+
+
+def can_babble(rng: Any) -> bytes:
+    """A babbling high-priority node on CAN: id 0x001 frames with random data (they win
+    arbitration over every catalogue message and take bus time; receivers filter them)."""
+    return f"t0018{bytes(rng.integers(0, 256, size=8, dtype=np.uint8)).hex().upper()}\r".encode()
+
+
 class FaultSet:
     """The faults of a run, applied tick by tick (seeded, deterministic).
 
@@ -186,6 +196,9 @@ class FaultSet:
         self.plant: Any = None
         self.proc: Any = None
         self.gears: list[Any] = []
+        #: what a babbling device puts on the wire, given the rng (the link decides:
+        #: garbage bytes on serial, high-priority frames on CAN)
+        self.babble_unit: Callable[[Any], bytes] = _serial_garbage
 
     def __bool__(self) -> bool:
         return bool(self.faults)
@@ -313,9 +326,7 @@ class FaultSet:
             frame = frame + frame
         if "babble" in kinds:
             n = int(kinds["babble"].value or 1)
-            garbage = b"".join(bytes(rng.integers(1, 256, size=8, dtype=np.uint8)) + b"\x00"
-                               for _ in range(n))
-            frame = garbage + frame
+            frame = b"".join(self.babble_unit(rng) for _ in range(n)) + frame
         return frame, expect, delivered
 
     def describe(self) -> list[dict[str, Any]]:

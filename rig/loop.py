@@ -21,7 +21,7 @@ from firmware_link.can_link import CanLink, SlcanPtyLink
 from firmware_link.links import Link, PtyLink
 from rig.errors import FirmwareExited, FirmwareStalled
 from rig.estimator import OnlineEstimator, device_model, kf_params_for
-from rig.faults import Fault, FaultSet, parse_fault
+from rig.faults import Fault, FaultSet, can_babble, parse_fault
 from rig.handshake import FirmwareIdentity, LinkConfig, handshake
 from rig.lockstep import run_lockstep
 from rig.metrics import compute_metrics
@@ -249,6 +249,8 @@ class Run:
             plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
             self.fault_set = FaultSet([*sc.faults, *self.faults], sc.seed)
             self.fault_set.bind(device, plant, self.proc)
+            if isinstance(link, CanLink):
+                self.fault_set.babble_unit = can_babble
             plant.reset((math.radians(sc.initial_q_deg[0]), math.radians(sc.initial_q_deg[1])))
             traj = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in waypoints],
                                      sc.steepness, sc.shape)

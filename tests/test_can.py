@@ -145,3 +145,20 @@ def test_a_controller_comparison_over_can_equals_serial(asan_firmware: Path, tmp
             for link in ("pty", "can")}
     for key in ("rmse_deg", "max_err_deg", "energy", "chattering_tv", "peak_interaction_nm"):
         assert rows["can"][key] == rows["pty"][key], key
+
+
+@pytest.mark.firmware
+def test_babbling_high_priority_node_loads_the_bus(asan_firmware: Path, tmp_path: Path) -> None:
+    from rig.faults import parse_fault
+
+    sc = load_scenario("lateral_bending")
+    sc.duration = 1.0
+    quiet = Run(sc, tmp_path / "quiet", firmware=asan_firmware, link="can").execute()
+    noisy = Run(sc, tmp_path / "noisy", firmware=asan_firmware, link="can",
+                faults=[parse_fault("link:babble=2")]).execute()
+    assert noisy.error is None
+    # two 135-bit frames a tick more on the bus: +0.27 of a 1 Mbit/s bus
+    assert noisy.link["bus_load"] - quiet.link["bus_load"] == pytest.approx(0.27, abs=0.005)
+    # the firmware's acceptance filter drops them: no bad frames, control unchanged
+    t = read_log(noisy.log).ticks
+    assert t["fw_bad_frames"][-1] == 0 and noisy.metrics["rmse_deg"] == quiet.metrics["rmse_deg"]

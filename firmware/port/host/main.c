@@ -95,6 +95,11 @@ static int flush_tx(host_t *h)
 static void on_frame(void *ctx, uint16_t id, const uint8_t *payload, size_t len)
 {
     host_t *h = (host_t *)ctx;
+    /* CAN acceptance filter: on a bus, frames of other nodes (ids outside the catalogue's
+     * 0x010-0x07f) are not addressed to us and are not errors */
+    if (h->slcan && (id < 0x010u || id > 0x07Fu)) {
+        return;
+    }
     (void)fw_on_message(&h->fw, id, payload, len, now_us());
 }
 
