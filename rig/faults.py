@@ -199,6 +199,9 @@ class FaultSet:
         #: what a babbling device puts on the wire, given the rng (the link decides:
         #: garbage bytes on serial, high-priority frames on CAN)
         self.babble_unit: Callable[[Any], bytes] = _serial_garbage
+        #: ticks a babbling node holds our SENSOR back (CAN: it wins arbitration, and a
+        #: tick holds bitrate / tick rate bits); 0 on serial
+        self.babble_delay: Callable[[int], int] = lambda n: 0
 
     def __bool__(self) -> bool:
         return bool(self.faults)
@@ -301,11 +304,11 @@ class FaultSet:
             pos = int(rng.integers(0, max(1, len(bad) - 1)))
             bad[pos] ^= int(rng.integers(1, 256))
             frame, expect = bytes(bad), None
-        delay = 0
+        delay = self.babble_delay(int(kinds["babble"].value or 1)) if "babble" in kinds else 0
         if "delay" in kinds:
-            delay = int(kinds["delay"].value or 0)
+            delay = max(delay, int(kinds["delay"].value or 0))
         elif "jitter" in kinds:
-            delay = int(rng.integers(0, int(kinds["jitter"].value or 0) + 1))
+            delay = max(delay, int(rng.integers(0, int(kinds["jitter"].value or 0) + 1)))
         if delay or self._queue:
             release = max(k + delay, self._last_release)
             self._last_release = release

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_link import load_catalogue, open_link
-from firmware_link.can_link import CanLink, SlcanPtyLink
+from firmware_link.can_link import CanLink, SlcanPtyLink, frame_bits
 from firmware_link.links import Link, PtyLink
 from rig.errors import FirmwareExited, FirmwareStalled
 from rig.estimator import OnlineEstimator, device_model, kf_params_for
@@ -251,6 +251,9 @@ class Run:
             self.fault_set.bind(device, plant, self.proc)
             if isinstance(link, CanLink):
                 self.fault_set.babble_unit = can_babble
+                per_tick = link.bitrate // sc.tick_rate_hz
+                # n babble frames ahead of our SENSOR: it leaves only once they are through
+                self.fault_set.babble_delay = lambda n: (frame_bits(8) * (n + 1)) // per_tick
             plant.reset((math.radians(sc.initial_q_deg[0]), math.radians(sc.initial_q_deg[1])))
             traj = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in waypoints],
                                      sc.steepness, sc.shape)

@@ -162,3 +162,32 @@ def test_babbling_high_priority_node_loads_the_bus(asan_firmware: Path, tmp_path
     # the firmware's acceptance filter drops them: no bad frames, control unchanged
     t = read_log(noisy.log).ticks
     assert t["fw_bad_frames"][-1] == 0 and noisy.metrics["rmse_deg"] == quiet.metrics["rmse_deg"]
+
+
+@pytest.mark.firmware
+def test_a_babbler_past_the_bus_capacity_delays_the_sensor(asan_firmware: Path, tmp_path: Path) -> None:
+    """8 high-priority frames a tick (1080 bits) leave no room in a 1000-bit tick: every
+    SENSOR waits one tick behind them, and the commands answer one tick later."""
+    from rig.faults import parse_fault
+
+    sc = load_scenario("lateral_bending")
+    sc.duration = 1.0
+    res = Run(sc, tmp_path, firmware=asan_firmware, link="can",
+              faults=[parse_fault("link:babble=8@0.5s")]).execute()
+    assert res.error is None
+    t = read_log(res.log).ticks
+    assert (t["cmd_tick"][400:500] == range(399, 499)).all()
+    assert (t["cmd_tick"][600:990] == range(598, 988)).all()  # one tick more of latency
+
+
+def test_socketcan_port_is_built(tmp_path: Path) -> None:
+    """The host port's SocketCAN transport is compiled in; on a kernel without SocketCAN
+    (this machine) it says so and exits 3, on a bench it binds the interface."""
+    import subprocess
+
+    from rig.processes import build_firmware
+
+    res = subprocess.run([str(build_firmware("host")), "--socketcan", "can0"], capture_output=True,
+                         text=True, timeout=10, check=False)
+    assert res.returncode == 3
+    assert "SocketCAN" in res.stderr and "built without" not in res.stderr

@@ -10,6 +10,9 @@
  * carries the same messages as CAN frames in Lawicel text (slcan.h), the way
  * python-can's slcan interface talks to a USB-CAN adapter. --fd uses an
  * already open descriptor (the rig passes the master side of a pty).
+ *     orthosis --socketcan can0 [--quiet]
+ * uses a Linux SocketCAN interface directly (built where <linux/can.h> exists);
+ * the controller code does not change, only the transport.
  *
  * Clock: CLOCK_MONOTONIC, used only by the wall-clock watchdog (fw_poll);
  * the control loop is driven by the rig's ticks. Exits 0 when the rig
@@ -32,6 +35,16 @@
 #ifdef __linux__
 #include <sys/prctl.h>
 #endif
+#if defined(__linux__) && defined(__has_include)
+#if __has_include(<linux/can.h>) && __has_include(<linux/can/raw.h>)
+#define HAVE_SOCKETCAN 1
+#include <linux/can.h>
+#include <linux/can/raw.h>
+#include <net/if.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#endif
+#endif
 
 #include "../../core/frame.h"
 #include "../../core/fw.h"
@@ -44,6 +57,7 @@ typedef struct {
     fw_t fw;
     int quiet;
     int slcan;
+    int socketcan;
 } host_t;
 
 static volatile sig_atomic_t g_stop = 0;
@@ -67,6 +81,16 @@ static hal_status_t host_send(void *ctx, uint16_t id, const uint8_t *payload, si
     if (h->tx_n + 32u > sizeof(h->tx)) {
         return HAL_ERR_FULL;
     }
+#ifdef HAVE_SOCKETCAN
+    if (h->socketcan) {
+        struct can_frame cf;
+        memset(&cf, 0, sizeof(cf));
+        cf.can_id = id;
+        cf.can_dlc = (uint8_t)len;
+        memcpy(cf.data, payload, len);
+        return write(h->fd, &cf, sizeof(cf)) == (ssize_t)sizeof(cf) ? HAL_OK : HAL_ERR_IO;
+    }
+#endif
     if (h->slcan) {
         h->tx_n += slcan_encode(id, payload, len, (char *)&h->tx[h->tx_n], sizeof(h->tx) - h->tx_n);
     } else {
@@ -153,6 +177,7 @@ int main(int argc, char **argv)
     static slcan_decoder_t sdec;
     fw_io_t io;
     const char *device = NULL;
+    const char *can_iface = NULL;
     int fd_arg = -1;
     struct sigaction sa;
     int i;
@@ -160,6 +185,8 @@ int main(int argc, char **argv)
     for (i = 1; i < argc; ++i) {
         if (strcmp(argv[i], "--device") == 0 && i + 1 < argc) {
             device = argv[++i];
+        } else if (strcmp(argv[i], "--socketcan") == 0 && i + 1 < argc) {
+            can_iface = argv[++i];
         } else if (strcmp(argv[i], "--fd") == 0 && i + 1 < argc) {
             fd_arg = atoi(argv[++i]);
         } else if (strcmp(argv[i], "--protocol") == 0 && i + 1 < argc) {
@@ -177,6 +204,35 @@ int main(int argc, char **argv)
                     argv[0]);
             return 2;
         }
+    }
+    if (can_iface != NULL) {
+#ifdef HAVE_SOCKETCAN
+        struct ifreq ifr;
+        struct sockaddr_can addr;
+        const int sfd = socket(PF_CAN, SOCK_RAW, CAN_RAW);
+        if (sfd < 0) {
+            fprintf(stderr, "orthosis: SocketCAN: %s\n", strerror(errno));
+            return 3;
+        }
+        memset(&ifr, 0, sizeof(ifr));
+        strncpy(ifr.ifr_name, can_iface, IFNAMSIZ - 1);
+        memset(&addr, 0, sizeof(addr));
+        if (ioctl(sfd, SIOCGIFINDEX, &ifr) < 0) {
+            fprintf(stderr, "orthosis: SocketCAN interface %s: %s\n", can_iface, strerror(errno));
+            return 3;
+        }
+        addr.can_family = AF_CAN;
+        addr.can_ifindex = ifr.ifr_ifindex;
+        if (bind(sfd, (struct sockaddr *)&addr, sizeof(addr)) < 0) {
+            fprintf(stderr, "orthosis: SocketCAN bind %s: %s\n", can_iface, strerror(errno));
+            return 3;
+        }
+        fd_arg = sfd;
+        h.socketcan = 1;
+#else
+        fprintf(stderr, "orthosis: built without SocketCAN (<linux/can.h> not found)\n");
+        return 2;
+#endif
     }
     if (device == NULL && fd_arg < 0) {
         fprintf(stderr, "usage: %s (--device PATH | --fd N) [--protocol serial|slcan] [--quiet]\n", argv[0]);
@@ -227,6 +283,15 @@ int main(int argc, char **argv)
             uint8_t buf[512];
             const ssize_t n = read(h.fd, buf, sizeof(buf));
             if (n > 0) {
+#ifdef HAVE_SOCKETCAN
+                if (h.socketcan && (size_t)n >= sizeof(struct can_frame)) {
+                    struct can_frame cf;
+                    memcpy(&cf, buf, sizeof(cf));
+                    if (!(cf.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) && cf.can_dlc <= 8u) {
+                        on_frame(&h, (uint16_t)(cf.can_id & CAN_SFF_MASK), cf.data, cf.can_dlc);
+                    }
+                } else
+#endif
                 if (h.slcan) {
                     slcan_feed(&sdec, buf, (size_t)n);
                 } else {
