@@ -49,6 +49,13 @@ STALL_DROPS = 3  # consecutive missing commands that mean the firmware stalled
 FirmwareAction = Callable[[FirmwareProcess], None]
 
 
+def firmware_exited(proc: FirmwareProcess | None, k: int) -> FirmwareExited:
+    """The error for a firmware that went away at tick k, with its status and last words."""
+    code = proc.wait(1.0) if proc else None
+    return FirmwareExited(f"the firmware exited at tick {k} ({describe_exit(code)})"
+                          + stderr_tail(proc), code, k)
+
+
 def stderr_tail(proc: FirmwareProcess | None) -> str:
     if proc is None:
         return ""
@@ -119,9 +126,7 @@ def run_lockstep(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
     drops_in_a_row = 0
 
     def exited(k: int) -> FirmwareExited:
-        code = proc.wait(1.0) if proc else None
-        return FirmwareExited(f"the firmware exited at tick {k} ({describe_exit(code)})"
-                              + stderr_tail(proc), code, k)
+        return firmware_exited(proc, k)
 
     def wait_command(k: int, t_sent: int) -> tuple[float, ...] | None:
         """Consume the stream up to COMMAND(k); None if it never comes.

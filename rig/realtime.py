@@ -34,8 +34,8 @@ from firmware_link.links import Link
 from rig.errors import FirmwareExited
 from rig.estimator import OnlineEstimator
 from rig.faults import FaultSet
-from rig.lockstep import stderr_tail
-from rig.processes import FirmwareProcess, describe_exit
+from rig.lockstep import firmware_exited
+from rig.processes import FirmwareProcess
 from rig.recorder import Recorder
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
@@ -140,9 +140,7 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
     last_answered = -1
 
     def exited(k: int) -> FirmwareExited:
-        code = proc.wait(1.0) if proc else None
-        return FirmwareExited(f"the firmware exited at tick {k} ({describe_exit(code)})"
-                              + stderr_tail(proc), code, k)
+        return firmware_exited(proc, k)
 
     inbox: list[tuple[int, bytes, int]] = []  # (id, payload, arrival ns)
     fd = link.fileno() if hasattr(link, "fileno") else None

@@ -463,16 +463,19 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
     in.dt = dt;
 
     /* interaction torque (the momentum observer or the Kalman filter) and weighting (seed-1 eq. 5-6) */
-    est_momentum_step(&fw->est, &p->model, p->est_ko, in.q, in.dq, tau_m, dt);
-    {
+    if (p->est_kind) { /* only the estimator chosen at CONFIG runs */
         float g[2];
         model_gravity(&p->model, in.q, g);
         for (j = 0; j < 2; ++j) {
             est_kf_step(&fw->kf[j], &fw->kfp[j], in.q[j]);
             /* the input over the next step: motor torque, gravity, nominal friction */
             fw->kf[j].u = tau_m[j] + g[j] - model_friction(&p->model, j, fw->kf[j].x[1]);
-            fw->f_hat[j] = in.f_hat[j] = p->est_kind ? fw->kf[j].x[2] : fw->est.r[j];
+            fw->f_hat[j] = in.f_hat[j] = fw->kf[j].x[2];
         }
+    } else {
+        est_momentum_step(&fw->est, &p->model, p->est_ko, in.q, in.dq, tau_m, dt);
+        fw->f_hat[0] = in.f_hat[0] = fw->est.r[0];
+        fw->f_hat[1] = in.f_hat[1] = fw->est.r[1];
     }
     /* SR-6 the device must not force the patient beyond the physician's limit */
     for (j = 0; j < 2; ++j) {
