@@ -336,6 +336,11 @@ class SlcanPtyLink(CanLink):
     def _read(self, timeout: float | None) -> bytes:
         return self._end.read(timeout)
 
+    def fileno(self) -> int:
+        """The rig's end of the pty: the real-time loop waits on it (select) for the firmware's
+        lines instead of sleeping to the tick's deadline."""
+        return self._fd
+
     def _transmit(self, msg_id: int, payload: bytes) -> None:
         self._write(slcan_line(msg_id, payload))
 
