@@ -28,7 +28,7 @@ from binascii import unhexlify
 from typing import Any
 from urllib.parse import parse_qsl, urlsplit
 
-from firmware_link.catalogue import Catalogue
+from firmware_link.catalogue import Catalogue, load_catalogue
 from firmware_link.errors import BandwidthError, LinkClosedError, LinkError, LinkUrlError
 from firmware_link.links import MAX_UTILISATION, UPLINK_MESSAGES, Link, LinkStats, Message, PtyEnd
 
@@ -47,6 +47,21 @@ def frame_bits(dlc: int) -> int:
 
 #: frame_bits by payload length, for the 1 kHz path (classic 0-8, a Lawicel digit up to 9, FD up to 64)
 FRAME_BITS = tuple(frame_bits(n) for n in range(65))
+
+
+#: classic CAN's data field (bytes); CAN FD (up to 64) is not implemented
+CLASSIC_MAX_DLC = 8
+
+
+def check_classic_can(catalogue: Catalogue) -> None:
+    """Refuse a catalogue with a message longer than a classic CAN frame carries (a device with
+    more joints than the orthosis: docs/protocol.md, "Joint count"), in one line naming it."""
+    long = [(c.name, c.length) for c in catalogue.by_id.values() if c.length > CLASSIC_MAX_DLC]
+    if long:
+        which = ", ".join(f"{name} ({n} bytes)" for name, n in long)
+        raise LinkError(f"classic CAN carries at most {CLASSIC_MAX_DLC} data bytes and the catalogue's "
+                        f"{which} do not fit (CAN FD is not supported): use a serial link for "
+                        f"{catalogue.n_joints} joints")
 
 
 def check_can_budget(bitrate: int, tick_rate_hz: int, control_period_ticks: int, catalogue: Catalogue,
@@ -152,6 +167,7 @@ class CanLink(Link):
 
     def __init__(self, bus: Any, url: str, bitrate: int, catalogue: Catalogue | None = None) -> None:
         super().__init__(catalogue)
+        check_classic_can(self.catalogue)
         self.bus = bus
         self.url = url
         self.bitrate = bitrate
@@ -319,6 +335,7 @@ class SlcanPtyLink(CanLink):
 
         from can.interfaces.slcan import slcanBus
 
+        check_classic_can(catalogue or load_catalogue())
         if bitrate not in slcanBus._BITRATES:
             raise LinkError(f"SLCAN cannot run at {bitrate} bit/s; choose one of "
                             f"{', '.join(str(b) for b in slcanBus._BITRATES)}")
@@ -393,6 +410,7 @@ def open_can(url: str, catalogue: Catalogue | None = None) -> CanLink:
     channel = parts.path or None
     if iface not in ("slcan", "socketcan", "virtual"):
         raise LinkUrlError(f"{url}: unknown CAN interface {iface!r}; known: slcan, socketcan, virtual")
+    check_classic_can(catalogue or load_catalogue())
     import can
 
     try:

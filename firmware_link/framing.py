@@ -12,11 +12,29 @@ from collections.abc import Mapping
 from firmware_link.cobs import cobs_decode, cobs_encode
 from firmware_link.errors import FramingError
 
+#: the payload limit of a catalogue whose messages are at most 16 bytes (the orthosis's, and any
+#: device up to 4 joints); a device with more joints has longer messages and the decoder takes
+#: the next limit, PAYLOAD_LIMITS[-1] (firmware_link/devicecat.py, docs/protocol.md "Joint count")
 MAX_PAYLOAD = 16
+PAYLOAD_LIMITS = (16, 32)
 #: id of the marker that ``FrameDecoder.feed`` puts where it dropped a bad frame
 BAD_FRAME = -1
-#: id + payload + CRC + COBS code bytes + delimiter, for MAX_PAYLOAD
-MAX_ENCODED = 1 + MAX_PAYLOAD + 2 + 2 + 1
+
+
+def encoded_limit(max_payload: int) -> int:
+    """id + payload + CRC + COBS code bytes + delimiter, for payloads up to ``max_payload``."""
+    return 1 + max_payload + 2 + 2 + 1
+
+
+def payload_limit(longest: int) -> int:
+    """The framing's payload limit for a catalogue whose longest message is ``longest`` bytes."""
+    for limit in PAYLOAD_LIMITS:
+        if longest <= limit:
+            return limit
+    raise ValueError(f"a message of {longest} bytes exceeds the framing's limit of {PAYLOAD_LIMITS[-1]}")
+
+
+MAX_ENCODED = encoded_limit(MAX_PAYLOAD)
 
 
 def crc16(data: bytes) -> int:
@@ -28,8 +46,8 @@ def encode_frame(msg_id: int, payload: bytes) -> bytes:
     """One framed message, delimiter included."""
     if not 0 <= msg_id <= 0xFF:
         raise ValueError(f"message id {msg_id:#x} does not fit the serial id byte (0..0xff)")
-    if len(payload) > MAX_PAYLOAD:
-        raise ValueError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    if len(payload) > PAYLOAD_LIMITS[-1]:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds {PAYLOAD_LIMITS[-1]}")
     raw = bytes((msg_id,)) + payload
     return cobs_encode(raw + crc_hqx(raw, 0xFFFF).to_bytes(2, "little")) + b"\x00"
 
@@ -51,7 +69,9 @@ class FrameDecoder:
     ----------
     lengths
         Expected payload length per message id (from the catalogue). A frame
-        with an unknown id or a wrong length is counted and dropped.
+        with an unknown id or a wrong length is counted and dropped. The longest
+        sets the overlong-run limit ``max_encoded``: ``MAX_ENCODED`` for
+        messages up to ``MAX_PAYLOAD`` bytes (:func:`payload_limit`).
     """
 
     __slots__ = (
@@ -63,12 +83,14 @@ class FrameDecoder:
         "frames",
         "length_errors",
         "length_errors_by_id",
+        "max_encoded",
         "overflows",
         "unknown_ids",
     )
 
     def __init__(self, lengths: Mapping[int, int]) -> None:
         self._lengths = dict(lengths)
+        self.max_encoded = encoded_limit(payload_limit(max(self._lengths.values(), default=0)))
         self._buf = b""
         #: inside an overlong run (already counted): drop bytes up to the next delimiter
         self._skip = False
@@ -98,8 +120,8 @@ class FrameDecoder:
 
         The result depends only on the bytes, not on how they are split into
         calls (docs/protocol.md, noise): every non-empty run between two 0x00
-        is one frame, good or bad; a run longer than ``MAX_ENCODED`` is one bad
-        frame, counted when its byte ``MAX_ENCODED + 1`` arrives, and the bytes
+        is one frame, good or bad; a run longer than ``max_encoded`` is one bad
+        frame, counted when its byte ``max_encoded + 1`` arrives, and the bytes
         up to the next 0x00 belong to it.
         """
         if self._skip:
@@ -113,11 +135,12 @@ class FrameDecoder:
         out: list[tuple[int, bytes]] = []
         bad = (BAD_FRAME, b"")
         lengths = self._lengths
+        max_encoded = self.max_encoded
         for block in parts:
             if not block:
                 continue
             n = len(block)
-            if n > MAX_ENCODED:
+            if n > max_encoded:
                 self.overflows += 1
                 out.append(bad)
                 continue
@@ -149,7 +172,7 @@ class FrameDecoder:
                 continue
             self.frames += 1
             out.append((msg_id, bytes(raw[2:-2])))
-        if len(tail) > MAX_ENCODED:
+        if len(tail) > max_encoded:
             # no delimiter in sight: one bad frame, the rest of the run is skipped
             self.overflows += 1
             out.append(bad)

@@ -1,0 +1,355 @@
+"""The message catalogue generated for a device of N joints of the orthosis's hardware class.
+
+    catalogue_dbc(n_joints) -> str
+
+Each joint has a potentiometer, a current sensor and a PWM H-bridge with a DC gearmotor
+(docs/protocol.md, "Joint count"). ``catalogue_dbc(2)`` is firmware_link/catalogue.dbc byte
+for byte (tests/test_catalogue.py and ``python -m firmware_link.codegen --check`` hold it so);
+any other N follows the same patterns:
+
+- per-joint signals are numbered 1..N (``adc_pot1..adc_potN``, ``duty1..dutyN``, ``q_d1``, ...),
+  each message's length is the bytes its signals need;
+- SENSOR.status has one H-bridge DIAG bit per joint (at least 4 bits, as today);
+- COMMAND.faults holds the fault bits of :func:`fault_names` (6 + 3 N, at least 14 bits);
+- a per-joint parameter of joint j >= 3 has the id of its joint-1 parameter plus
+  ``PARAM_JOINT_STRIDE * (j - 1)`` (KP3 = 0 + 512, MODEL_M3 = 100 + 512); joints 1 and 2 keep
+  today's ids and every joint-1 and global id is below the stride, so no two ids collide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from firmware_link.framing import PAYLOAD_LIMITS as FRAMING_PAYLOAD_LIMITS
+from firmware_link.framing import payload_limit
+
+#: a joint-j (j >= 3) parameter's id is its joint-1 id + PARAM_JOINT_STRIDE * (j - 1)
+PARAM_JOINT_STRIDE = 256
+#: the most joints: COMMAND.faults (6 + 3 N bits) must fit 32 bits (the firmware's fault word),
+#: and TELEM_CTRL / TELEM_GAIN (4 N bytes) the serial framing's 32-byte payload limit
+MAX_JOINTS = 8
+# the serial framing's payload limits (firmware_link/framing.py, firmware/core/frame.h): 16 bytes
+# hold every message up to 4 joints; 5..MAX_JOINTS joints need 32 (TELEM_CTRL is 4 N bytes)
+#: classic CAN's payload (firmware_link/can_link.py)
+CAN_CLASSIC_MAX = 8
+
+
+@dataclass(frozen=True)
+class JointParam:
+    """A parameter with one value per joint: ``pattern`` with ``{j}`` the joint number, and the
+    ids of joints 1 and 2 (today's catalogue)."""
+
+    pattern: str
+    id1: int
+    id2: int
+    #: the firmware's name of the field (firmware/core/gen/fw_joints.h FW_JP_<kind>)
+    kind: str
+
+    def name(self, j: int) -> str:
+        return self.pattern.format(j=j)
+
+    def id(self, j: int) -> int:
+        if j == 1:
+            return self.id1
+        if j == 2:
+            return self.id2
+        return self.id1 + PARAM_JOINT_STRIDE * (j - 1)
+
+
+def _jp(pattern: str, id1: int, id2: int) -> JointParam:
+    kind = pattern.replace("{j}", "").replace("__", "_").rstrip("_")
+    return JointParam(pattern, id1, id2, kind)
+
+
+def _g(name: str, pid: int) -> tuple[str, int]:
+    return (name, pid)
+
+
+#: the PARAM value table in catalogue order: a global (name, id), or a block of per-joint
+#: parameters emitted joint by joint (KP1 KP2 .. KPN; POT1_ZERO POT1_DEG POT2_ZERO ...)
+PARAM_TABLE: tuple[tuple[str, int] | tuple[JointParam, ...], ...] = (
+    (_jp("KP{j}", 0, 1),), (_jp("KI{j}", 2, 3),), (_jp("KD{j}", 4, 5),),
+    (_jp("POT{j}_ZERO_COUNTS", 10, 12), _jp("POT{j}_DEG_PER_COUNT", 11, 13)),
+    (_jp("CUR{j}_ZERO_COUNTS", 14, 16), _jp("CUR{j}_AMPS_PER_COUNT", 15, 17)),
+    _g("MOTOR_R_OHM", 20), _g("MOTOR_KT_OUT", 21), _g("MOTOR_KE_OUT", 22), _g("SUPPLY_V", 23),
+    _g("TAU_MAX", 24), _g("DUTY_MAX", 25), _g("BACKEMF_COMP", 26), _g("SPEED_FILTER_HZ", 27),
+    _g("TRAJ_STEEPNESS", 30), _g("TRAJ_SHAPE", 31),
+    (_jp("Q{j}_MIN_DEG", 40, 42), _jp("Q{j}_MAX_DEG", 41, 43)),
+    _g("POT_RAIL_MARGIN", 44), _g("CURRENT_MAX_A", 45), _g("OVERCURRENT_A", 46), _g("OVERCURRENT_MS", 47),
+    _g("INTERACTION_LIMIT_NM", 48), _g("INTERACTION_MS", 49),
+    (_jp("SMC_K{j}", 6, 7),), (_jp("SMC_H{j}", 8, 9),),
+    (_jp("ASMC_H{j}", 50, 51),), (_jp("ASMC_KTR0_{j}", 52, 53),), (_jp("ASMC_KC0_{j}", 54, 55),),
+    _g("ASMC_KPLUS", 56), _g("ASMC_MU", 57),
+    (_jp("ASMC_ADAPT_M{j}", 58, 59),),
+    _g("ASMC_GAMMA0", 60), _g("ASMC_GAMMA1", 61), _g("ASMC_ALPHA", 62), _g("ASMC_LAMBDA", 63),
+    _g("ASMC_EPS", 64), _g("ASMC_EPS_S", 65), _g("ASMC_RATIO_TAU", 66), _g("ASMC_YIELD", 67),
+    _g("IMP_R", 68), _g("IMP_B", 69), _g("IMP_C", 70), _g("IMP_KR", 71), _g("IMP_KY", 72),
+    _g("IMP_ENABLE", 73),
+    (_jp("FSMC_KP{j}", 80, 81),), (_jp("FSMC_KI{j}", 82, 83),), (_jp("FSMC_KD{j}", 84, 85),),
+    (_jp("FSMC_EPS_HAT{j}", 86, 87),), (_jp("FSMC_DEPS_MAX{j}", 88, 89),),
+    (_jp("FSMC_DELTA{j}", 90, 91),), (_jp("FSMC_S_SCALE{j}", 92, 93),),
+    (_jp("FSMC_DS_SCALE{j}", 94, 95),),
+    (_jp("MODEL_M{j}", 100, 101),),
+    _g("MODEL_G1_A", 102), _g("MODEL_G1_B", 103), _g("MODEL_FRIC_B", 104), _g("MODEL_FRIC_C", 105),
+    _g("DIFF_MODE", 110), _g("STA_L", 111),
+    _g("EST_KO", 120), _g("EST_SOURCE", 121), _g("EST_KIND", 122), _g("EST_Q_TAU", 123),
+    _g("EST_Q_ACC", 124), _g("EST_R", 125),
+)
+
+#: every per-joint parameter, in table order
+JOINT_PARAMS: tuple[JointParam, ...] = tuple(
+    p for item in PARAM_TABLE if isinstance(item[0], JointParam) for p in item
+)
+
+
+def check_joints(n_joints: object) -> int:
+    """``n_joints`` as an int in 1..MAX_JOINTS, or a one-line ValueError naming the limit."""
+    if isinstance(n_joints, bool) or not isinstance(n_joints, int):
+        raise ValueError(f"n_joints: {n_joints!r} is not an integer joint count (1..{MAX_JOINTS})")
+    if n_joints < 1:
+        raise ValueError(f"n_joints: {n_joints} < 1; a device has at least one joint")
+    if n_joints > MAX_JOINTS:
+        raise ValueError(
+            f"n_joints: {n_joints} > {MAX_JOINTS}, the most that COMMAND.faults (6 + 3 N bits, at most 32) "
+            f"and TELEM_CTRL (4 N bytes, at most the framing's {FRAMING_PAYLOAD_LIMITS[-1]}) hold")
+    return n_joints
+
+
+def param_ids(n_joints: int) -> list[tuple[str, int]]:
+    """The PARAM value table for ``n_joints`` joints, (name, id) in catalogue order."""
+    n = check_joints(n_joints)
+    out: list[tuple[str, int]] = []
+    for item in PARAM_TABLE:
+        if isinstance(item[0], JointParam):
+            for j in range(1, n + 1):
+                out.extend((p.name(j), p.id(j)) for p in item)
+        else:
+            out.append(item)
+    return out
+
+
+def status_bits(n_joints: int) -> int:
+    """Width of SENSOR.status: one DIAG bit per H-bridge, at least today's 4."""
+    return max(4, check_joints(n_joints))
+
+
+def fault_names(n_joints: int) -> list[str]:
+    """COMMAND.faults bit by bit (bit i = element i): the orthosis's layout for N = 2."""
+    n = check_joints(n_joints)
+    return (["LINK_SILENCE", "BAD_FRAMES"] + [f"POT{j}" for j in range(1, n + 1)]
+            + [f"CUR{j}" for j in range(1, n + 1)] + [f"DIAG{j}" for j in range(1, n + 1)]
+            + ["WALL_GUARD", "OVERCURRENT", "JOINT_LIMIT", "INTERACTION"])
+
+
+def fault_bits(n_joints: int) -> int:
+    """Width of COMMAND.faults: every fault bit, at least today's 14."""
+    return max(14, len(fault_names(n_joints)))
+
+
+def _sg(name: str, start: int, length: int, signed: bool, factor: str, lo: str, hi: str, unit: str,
+        rx: str) -> str:
+    sign = "-" if signed else "+"
+    return f' SG_ {name} : {start}|{length}@1{sign} ({factor},0) [{lo}|{hi}] "{unit}" {rx}'
+
+
+def _bo(frame_id: int, name: str, bits: int, sender: str, signals: list[str]) -> str:
+    return "\n".join([f"BO_ {frame_id} {name}: {(bits + 7) // 8} {sender}", *signals]) + "\n"
+
+
+_HEADER = """VERSION "orthosis-hil 2"
+
+NS_ :
+
+BS_:
+
+BU_: RIG FW
+
+BO_ 16 HELLO: 4 RIG
+ SG_ protocol_version : 0|8@1+ (1,0) [0|255] "" FW
+ SG_ tick_rate_hz : 8|16@1+ (1,0) [1|65535] "Hz" FW
+ SG_ pacing : 24|8@1+ (1,0) [0|1] "" FW
+
+BO_ 17 IDENT: 8 FW
+ SG_ protocol_version : 0|8@1+ (1,0) [0|255] "" RIG
+ SG_ fw_major : 8|8@1+ (1,0) [0|255] "" RIG
+ SG_ fw_minor : 16|8@1+ (1,0) [0|255] "" RIG
+ SG_ fw_patch : 24|8@1+ (1,0) [0|255] "" RIG
+ SG_ max_waypoints : 32|8@1+ (1,0) [0|255] "" RIG
+ SG_ controllers : 40|8@1+ (1,0) [0|255] "" RIG
+ SG_ capabilities : 48|16@1+ (1,0) [0|65535] "" RIG
+
+BO_ 32 CONFIG: 8 RIG
+ SG_ controller : 0|8@1+ (1,0) [0|255] "" FW
+ SG_ control_period_ticks : 8|8@1+ (1,0) [1|255] "tick" FW
+ SG_ link_timeout_ms : 16|16@1+ (1,0) [1|65535] "ms" FW
+ SG_ bad_frame_limit : 32|8@1+ (1,0) [1|255] "" FW
+ SG_ n_waypoints : 40|8@1+ (1,0) [0|255] "" FW
+ SG_ n_params : 48|8@1+ (1,0) [0|255] "" FW
+ SG_ start : 56|1@1+ (1,0) [0|1] "" FW
+ SG_ telemetry_level : 57|2@1+ (1,0) [0|3] "" FW
+
+BO_ 33 CONFIG_ACK: 8 FW
+ SG_ result : 0|8@1+ (1,0) [0|255] "" RIG
+ SG_ controller : 8|8@1+ (1,0) [0|255] "" RIG
+ SG_ control_period_ticks : 16|8@1+ (1,0) [0|255] "tick" RIG
+ SG_ params_received : 24|8@1+ (1,0) [0|255] "" RIG
+ SG_ bad_param_id : 32|16@1+ (1,0) [0|65535] "" RIG
+ SG_ bad_waypoint : 48|8@1+ (1,0) [0|255] "" RIG
+ SG_ reserved : 56|8@1+ (1,0) [0|255] "" RIG
+
+BO_ 34 PARAM: 6 RIG
+ SG_ param_id : 0|16@1+ (1,0) [0|65535] "" FW
+ SG_ value : 16|32@1- (1,0) [-3.4e+38|3.4e+38] "" FW
+"""
+
+_CLOCK = """BO_ 66 CLOCK: 6 RIG
+ SG_ tick : 0|12@1+ (1,0) [0|4095] "tick" FW
+ SG_ reason : 12|4@1+ (1,0) [0|15] "" FW
+ SG_ tick_full : 16|32@1+ (1,0) [0|4294967295] "tick" FW
+"""
+
+
+def _messages(n: int) -> list[str]:
+    js = range(1, n + 1)
+    out = [_HEADER]
+    # WAYPOINT: index, t, q1..qN
+    sig = [_sg("index", 0, 8, False, "1", "0", "255", "", "FW"),
+           _sg("t", 8, 24, False, "0.001", "0", "16777.215", "s", "FW")]
+    sig += [_sg(f"q{j}", 32 + 16 * (j - 1), 16, True, "0.01", "-327.68", "327.67", "deg", "FW") for j in js]
+    out.append(_bo(35, "WAYPOINT", 32 + 16 * n, "RIG", sig))
+    # SENSOR: tick, status, adc_pot1..N, adc_cur1..N
+    sb = status_bits(n)
+    sig = [_sg("tick", 0, 12, False, "1", "0", "4095", "tick", "FW"),
+           _sg("status", 12, sb, False, "1", "0", str((1 << sb) - 1), "", "FW")]
+    base = 12 + sb
+    sig += [_sg(f"adc_pot{j}", base + 12 * (j - 1), 12, False, "1", "0", "4095", "count", "FW") for j in js]
+    sig += [_sg(f"adc_cur{j}", base + 12 * (n + j - 1), 12, False, "1", "0", "4095", "count", "FW")
+            for j in js]
+    out.append(_bo(64, "SENSOR", base + 24 * n, "RIG", sig))
+    # COMMAND: tick_echo, state, duty1..N, enable1..N, faults
+    fb = fault_bits(n)
+    sig = [_sg("tick_echo", 0, 12, False, "1", "0", "4095", "tick", "RIG"),
+           _sg("state", 12, 4, False, "1", "0", "15", "", "RIG")]
+    sig += [_sg(f"duty{j}", 16 + 16 * (j - 1), 16, True, "0.0001", "-1", "1", "", "RIG") for j in js]
+    sig += [_sg(f"enable{j}", 16 + 16 * n + (j - 1), 1, False, "1", "0", "1", "", "RIG") for j in js]
+    sig.append(_sg("faults", 16 + 17 * n, fb, False, "1", "0", str((1 << fb) - 1), "", "RIG"))
+    out.append(_bo(65, "COMMAND", 16 + 17 * n + fb, "FW", sig))
+    out.append(_CLOCK)
+    # TELEM_REF: tick, controller, q_d1..N, bad_frames
+    sig = [_sg("tick", 0, 12, False, "1", "0", "4095", "tick", "RIG"),
+           _sg("controller", 12, 4, False, "1", "0", "15", "", "RIG")]
+    sig += [_sg(f"q_d{j}", 16 + 16 * (j - 1), 16, True, "0.01", "-327.68", "327.67", "deg", "RIG")
+            for j in js]
+    sig.append(_sg("bad_frames", 16 + 16 * n, 16, False, "1", "0", "65535", "", "RIG"))
+    out.append(_bo(80, "TELEM_REF", 32 + 16 * n, "FW", sig))
+    # TELEM_CTRL: tau1..N, s1..N
+    sig = [_sg(f"tau{j}", 16 * (j - 1), 16, True, "1e-05", "-0.32768", "0.32767", "N.m", "RIG") for j in js]
+    sig += [_sg(f"s{j}", 16 * (n + j - 1), 16, True, "0.0001", "-3.2768", "3.2767", "rad", "RIG") for j in js]
+    out.append(_bo(81, "TELEM_CTRL", 32 * n, "FW", sig))
+    # TELEM_GAIN: k_a1..N, k_b1..N
+    sig = [_sg(f"k_a{j}", 16 * (j - 1), 16, False, "0.001", "0", "65.535", "", "RIG") for j in js]
+    sig += [_sg(f"k_b{j}", 16 * (n + j - 1), 16, False, "0.001", "0", "65.535", "", "RIG") for j in js]
+    out.append(_bo(82, "TELEM_GAIN", 32 * n, "FW", sig))
+    # TELEM_IMP: w, f_hat1..N, ddelta_src, spare
+    sig = [_sg("w", 0, 16, False, "2e-05", "0", "1.3107", "", "RIG")]
+    sig += [_sg(f"f_hat{j}", 16 * j, 16, True, "0.0001", "-3.2768", "3.2767", "N.m", "RIG") for j in js]
+    sig += [_sg("ddelta_src", 16 + 16 * n, 8, False, "1", "0", "255", "", "RIG"),
+            _sg("spare", 24 + 16 * n, 8, False, "1", "0", "255", "", "RIG")]
+    out.append(_bo(83, "TELEM_IMP", 32 + 16 * n, "FW", sig))
+    return out
+
+
+def _comments(n: int) -> list[str]:
+    js = range(1, n + 1)
+    joints = {1: "its joint", 2: "both joints"}.get(n, f"all {n} joints")
+    status = "; ".join(f"bit {j - 1}: H-bridge {j} DIAG asserted" for j in js)
+    lines = [
+        'CM_ BO_ 16 "Rig to firmware: opens the handshake. pacing 0 = lockstep, 1 = real time.";',
+        'CM_ BO_ 17 "Firmware to rig: answers HELLO with its protocol and firmware versions.";',
+        'CM_ BO_ 32 "Rig to firmware: selects the controller and period; start = 1 arms the control loop.";',
+        'CM_ BO_ 33 "Firmware to rig: answers CONFIG; result 0 = accepted; bad_param_id / bad_waypoint '
+        'name the '
+        'first refused PARAM / WAYPOINT (0xFFFF / 0xFF: none).";',
+        'CM_ BO_ 34 "Rig to firmware: one named parameter (gains, calibration, limits), IEEE-754 float.";',
+        f'CM_ BO_ 35 "Rig to firmware: one therapy waypoint, {joints}, at time t from the start.";',
+        'CM_ BO_ 64 "Rig to firmware, once per tick: raw 12-bit ADC counts and the H-bridge DIAG pins.";',
+        'CM_ BO_ 65 "Firmware to rig: PWM duties and enables answering SENSOR or CLOCK tick_echo.";',
+        'CM_ BO_ 66 "Rig to firmware: the tick advanced but no SENSOR frame was delivered (reason), or a '
+        'resynchronisation after a silence; tick_full is the tick counter, not wrapped.";',
+        'CM_ BO_ 80 "Firmware to rig, each control step: desired angles and the firmware\'s bad-frame '
+        'count.";',
+        'CM_ BO_ 81 "Firmware to rig, each control step: torque commands and the controller\'s error '
+        'or sliding '
+        'variable.";',
+        f'CM_ SG_ 64 status "{status}.";',
+        'CM_ SG_ 65 state "0 idle, 1 run, 2 safe.";',
+        'CM_ SG_ 65 faults "Bit set per active or unacknowledged fault; see docs/protocol.md.";',
+        'CM_ BO_ 82 "Firmware to rig, each control step at telemetry level 1: adaptive or switching gains '
+        '(ASMC: K_tr, K_c; FSMC: epsilon, delta epsilon).";',
+        'CM_ BO_ 83 "Firmware to rig, each control step at telemetry level 1: weighting w ([GV2019] '
+        'eq. 6) and '
+        'the estimated interaction torque f_hat.";',
+        'CM_ SG_ 32 telemetry_level "0: TELEM_REF, TELEM_CTRL; 1: also TELEM_GAIN, TELEM_IMP.";',
+        'CM_ SG_ 83 ddelta_src "0: filtered finite difference, 1: super-twisting differentiator.";',
+    ]
+    lines += [f'CM_ SG_ 81 s{j} "PID: tracking error q{j} - q_d{j}; sliding-mode controllers: S{j}.";'
+              for j in js]
+    return lines
+
+
+def _attributes(n: int) -> list[str]:
+    js = range(1, n + 1)
+
+    def tf(frame_id: int, sig: str, field: str) -> str:
+        return f'BA_ "TickField" SG_ {frame_id} {sig} "{field}";'
+
+    lines = ['BA_DEF_ SG_ "TickField" STRING ;', 'BA_DEF_ SG_ "TickDefault" FLOAT -1000000 1000000;',
+             'BA_DEF_DEF_ "TickField" "";', 'BA_DEF_DEF_ "TickDefault" 0;', tf(65, "state", "fw_state")]
+    lines += [tf(65, f"duty{j}", f"duty[{j - 1}]") for j in js]
+    lines += [tf(65, f"enable{j}", f"enable[{j - 1}]") for j in js]
+    lines.append(tf(65, "faults", "fw_faults"))
+    lines += [tf(80, f"q_d{j}", f"q_d[{j - 1}]") for j in js]
+    lines.append(tf(80, "bad_frames", "fw_bad_frames"))
+    lines += [tf(81, f"tau{j}", f"tau_cmd[{j - 1}]") for j in js]
+    lines += [tf(81, f"s{j}", f"s[{j - 1}]") for j in js]
+    lines += [tf(82, f"k_a{j}", f"k_a[{j - 1}]") for j in js]
+    lines += [tf(82, f"k_b{j}", f"k_b[{j - 1}]") for j in js]
+    lines += [tf(83, "w", "w"), 'BA_ "TickDefault" SG_ 83 w 1;']
+    lines += [tf(83, f"f_hat{j}", f"f_hat[{j - 1}]") for j in js]
+    return lines
+
+
+def _values(n: int) -> list[str]:
+    params = " ".join(f'{pid} "{name}"' for name, pid in param_ids(n))
+    return [
+        'VAL_ 16 pacing 0 "LOCKSTEP" 1 "REALTIME" ;',
+        'VAL_ 32 controller 0 "PID" 1 "SMC" 2 "ASMC" 3 "FSMC" ;',
+        'VAL_ 33 result 0 "OK" 1 "BAD_CONTROLLER" 2 "BAD_PERIOD" 3 "PARAM_COUNT" 4 "WAYPOINT_COUNT" '
+        '5 "BAD_PARAM_VALUE" ;',
+        'VAL_ 65 state 0 "IDLE" 1 "RUN" 2 "SAFE" ;',
+        'VAL_ 66 reason 0 "NONE" 1 "SENSOR_SUPPRESSED" 2 "LINK_DOWN" 3 "RESYNC" ;',
+        f"VAL_ 34 param_id {params} ;",
+    ]
+
+
+def catalogue_dbc(n_joints: int) -> str:
+    """The DBC text of the catalogue for ``n_joints`` joints (2: firmware_link/catalogue.dbc)."""
+    n = check_joints(n_joints)
+    parts = ["\n".join(_messages(n)).rstrip("\n"), "\n".join(_comments(n)), "\n".join(_attributes(n)),
+             "SIG_VALTYPE_ 34 value : 1;", "\n".join(_values(n))]
+    return "\n\n".join(parts) + "\n"
+
+
+def message_lengths(n_joints: int) -> dict[str, int]:
+    """Payload bytes of each message for ``n_joints`` joints (without parsing the DBC)."""
+    n = check_joints(n_joints)
+    return {"HELLO": 4, "IDENT": 8, "CONFIG": 8, "CONFIG_ACK": 8, "PARAM": 6, "CLOCK": 6,
+            "WAYPOINT": 4 + 2 * n, "SENSOR": (12 + status_bits(n) + 24 * n + 7) // 8,
+            "COMMAND": (16 + 17 * n + fault_bits(n) + 7) // 8, "TELEM_REF": 4 + 2 * n,
+            "TELEM_CTRL": 4 * n, "TELEM_GAIN": 4 * n, "TELEM_IMP": 4 + 2 * n}
+
+
+def framing_payload_limit(n_joints: int) -> int:
+    """The serial framing's payload limit a device of ``n_joints`` joints needs: 16 bytes (the
+    orthosis's) up to 4 joints, 32 beyond."""
+    return payload_limit(max(message_lengths(n_joints).values()))
