@@ -1,11 +1,30 @@
 # Native host build of the firmware.
 #   make                      -> build/host/orthosis (optimised)
 #   make VARIANT=host-asan    -> build/host-asan/orthosis (ASan + UBSan, what the tests run)
-#   make gen                  -> regenerate core/gen/ from the DBC
+#   make NJ=3 [VARIANT=..]    -> build/host-nj3/orthosis, echo, libfwcore.so: the core for a device
+#                                of 3 joints of the orthosis's hardware class (1..8), built from the
+#                                tree build/host-nj3/src (firmware_link/codegen.py --tree: these
+#                                sources, core/gen generated for 3 joints); NJ=2 is the default build
+#   make gen                  -> regenerate catalogue.dbc and core/gen/ (2 joints) from the generator
 #   make fuzz                 -> build/fuzz/fuzz_frame, fuzz_fw (libFuzzer + ASan + UBSan, clang)
 #   make fuzz-run             -> run each for FUZZ_RUNS executions (default 10^7, inputs up to
 #                                FUZZ_MAX_LEN bytes, default 256; not in CI): firmware/fuzz/README.md
 VARIANT ?= host
+NJ ?= 2
+ifneq ($(NJ),2)
+# --- a device of NJ joints: its own source tree and build directory --------------------------
+NJBUILD := build/$(VARIANT)-nj$(NJ)
+NJSRC := $(NJBUILD)/src
+REPO := $(abspath $(CURDIR)/..)
+
+all: nj-tree
+	$(MAKE) -C $(NJSRC) VARIANT=$(VARIANT) NJ=2 BUILD=$(abspath $(NJBUILD)) all
+
+nj-tree:
+	cd $(REPO) && PYTHONPATH=$(REPO)$${PYTHONPATH:+:$$PYTHONPATH} python3 -m firmware_link.codegen --joints $(NJ) --tree $(abspath $(NJSRC))
+
+.PHONY: all nj-tree
+else
 BUILD := build/$(VARIANT)
 CC ?= gcc
 WARN := -std=c99 -Wall -Wextra -Werror -Wconversion -Wshadow -Wstrict-prototypes -Wpedantic
@@ -19,7 +38,7 @@ endif
 CFLAGS += $(WARN) $(OPT) -MMD -MP
 LDLIBS := -lm
 
-CORE := core/fw.c core/frame.c core/traj.c core/ctl_pid.c core/motor.c core/model.c core/ctl_smc.c core/ctl_asmc.c core/impedance.c core/diff_sta.c core/fuzzy.c core/ctl_fsmc.c core/est_momentum.c core/est_kf.c core/gen/proto_msgs.c
+CORE := core/fw.c core/frame.c core/traj.c core/ctl_pid.c core/motor.c core/model.c core/ctl_smc.c core/ctl_asmc.c core/impedance.c core/diff_sta.c core/fuzzy.c core/ctl_fsmc.c core/est_momentum.c core/est_kf.c core/gen/proto_msgs.c core/gen/fw_glue.c
 CORE_OBJ := $(patsubst %.c,$(BUILD)/%.o,$(CORE))
 
 all: $(BUILD)/orthosis $(BUILD)/echo $(BUILD)/libfwcore.so
@@ -42,7 +61,7 @@ $(BUILD)/%.o: %.c
 	$(CC) $(CFLAGS) -c -o $@ $<
 
 gen:
-	python3 -m firmware_link.codegen
+	cd .. && python3 -m firmware_link.codegen
 
 # libFuzzer harnesses (fuzz/): the frame decoder, and the whole input path
 # (decode -> fw_on_message -> the control step -> what the firmware sends).
@@ -131,3 +150,4 @@ qemu-size: $(QBUILD)/orthosis.elf
 
 .PHONY: qemu qemu-size
 -include $(QCORE_OBJ:.o=.d) $(QETH_OBJ:.o=.d) $(QBUILD)/port/qemu/main.d $(QBUILD)/port/qemu/echo.d $(QBUILD)/port/qemu/calib.d $(QBUILD)/port/qemu/libm_check.d
+endif

@@ -49,7 +49,7 @@ def load_core(path: str | Path) -> ctypes.CDLL:
                                   ctypes.c_void_p, ctypes.c_size_t]
         lib.inproc_events.restype = ctypes.c_uint32
         lib.inproc_events.argtypes = [ctypes.c_void_p, ctypes.c_uint32, u8p,
-                                      ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint16),
+                                      ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint32),
                                       ctypes.c_uint32]
         lib.inproc_dropped.restype = ctypes.c_uint32
         lib.inproc_dropped.argtypes = [ctypes.c_void_p]
@@ -152,7 +152,7 @@ class InprocLink(StreamLink):
         cap = 16
         ev = (ctypes.c_uint8 * cap)()
         tick = (ctypes.c_uint32 * cap)()
-        faults = (ctypes.c_uint16 * cap)()
+        faults = (ctypes.c_uint32 * cap)()
         total = self._lib.inproc_events(self._h, since, ev, tick, faults, cap)
         got = min(cap, total - since) if total > since else 0
         return total, [(_EVENT_NAMES[ev[i]] if ev[i] < len(_EVENT_NAMES) else f"event {ev[i]}",

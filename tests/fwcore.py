@@ -202,14 +202,15 @@ class CFrameDecoder:
 
 # -- the whole firmware core (core/fw.h), fed frames as the host port feeds it ------------
 
-_FW_SIZEOF: list[int] = []
+_FW_SIZEOF: dict[Path, int] = {}
+CORE_DIR = Path(__file__).resolve().parents[1] / "firmware" / "core"
 
 
-def fw_sizeof() -> int:
+def fw_sizeof(core: Path = CORE_DIR) -> int:
     """sizeof(fw_t), from a three-line probe built with the firmware's compiler (the struct
-    holds every controller's state; mirroring it field by field would rot)."""
-    if not _FW_SIZEOF:
-        core = Path(__file__).resolve().parents[1] / "firmware" / "core"
+    holds every controller's state; mirroring it field by field would rot). ``core``: the
+    core's folder (the orthosis's, or a device's generated tree: ``nj_core``)."""
+    if core not in _FW_SIZEOF:
         with tempfile.TemporaryDirectory() as tmp:
             src = Path(tmp) / "probe.c"
             src.write_text('#include <stdio.h>\n#include "fw.h"\n'
@@ -217,9 +218,27 @@ def fw_sizeof() -> int:
             exe = Path(tmp) / "probe"
             subprocess.run([os.environ.get("CC", "cc"), "-std=c99", "-I", str(core), "-o", str(exe),
                             str(src)], check=True, capture_output=True)
-            _FW_SIZEOF.append(int(subprocess.run([str(exe)], check=True, capture_output=True,
-                                                 text=True).stdout))
-    return _FW_SIZEOF[0]
+            _FW_SIZEOF[core] = int(subprocess.run([str(exe)], check=True, capture_output=True,
+                                                  text=True).stdout)
+    return _FW_SIZEOF[core]
+
+
+FIRMWARE_DIR = CORE_DIR.parent
+
+
+def build_nj(n_joints: int, variant: str = "host") -> Path:
+    """``make -C firmware NJ=n VARIANT=variant``: the build folder of a device of ``n_joints``
+    joints (its orthosis, echo and libfwcore.so; its generated source tree in ``src``)."""
+    res = subprocess.run(["make", "-C", str(FIRMWARE_DIR), f"NJ={n_joints}", f"VARIANT={variant}", "-s",
+                          "-j2"],
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return FIRMWARE_DIR / "build" / f"{variant}-nj{n_joints}"
+
+
+def nj_core(build: Path) -> Path:
+    """The core folder of an NJ build (build_nj)."""
+    return build / "src" / "core"
 
 
 SEND = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_uint16, ctypes.POINTER(ctypes.c_uint8),
@@ -235,7 +254,7 @@ class Firmware:
     fw_on_message / fw_on_bad_frame (port/host/main.c's path); ``sent`` collects what the
     firmware sends, ``(id, payload)``."""
 
-    def __init__(self, lib: ctypes.CDLL) -> None:
+    def __init__(self, lib: ctypes.CDLL, core: Path = CORE_DIR) -> None:
         ptr = ctypes.c_void_p
         lib.fw_init.restype = None
         lib.fw_init.argtypes = [ptr, ctypes.POINTER(FwIo)]
@@ -246,7 +265,7 @@ class Firmware:
         lib.fw_poll.restype = None
         lib.fw_poll.argtypes = [ptr, ctypes.c_uint32]
         self._lib = lib
-        self.mem = ctypes.create_string_buffer(fw_sizeof())
+        self.mem = ctypes.create_string_buffer(fw_sizeof(core))
         self.sent: list[tuple[int, bytes]] = []
         self._send = SEND(self._on_send)
         self._io = FwIo(None, self._send)  # fw_t keeps a pointer to it

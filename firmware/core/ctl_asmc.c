@@ -15,25 +15,34 @@ static float adapt(float k, float rate, float rho, float alpha, float am, float 
 void ctl_asmc_step(const ctl_asmc_params_t *p, const model_t *md, ctl_asmc_state_t *st,
                    const ctl_in_t *in, ctl_out_t *out)
 {
-    float s[2], norm_s, qv2, nu, qv;
+    float s[FW_NJ], s2 = 0.0f, norm_s, qv2 = 0.0f, nu, qv;
     int j;
     if (!st->init) {
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             st->ktr[j] = p->ktr0[j];
             st->kc[j] = p->kc0[j];
             st->rho[j] = 0.5f;
         }
         st->init = 1;
     }
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         /* [GV2019] eq. 20: S = delta_a + H delta_b */
         s[j] = (in->q[j] - in->qd[j]) + p->h[j] * in->ddelta[j];
     }
-    norm_s = sqrtf(s[0] * s[0] + s[1] * s[1]);
-    qv2 = in->q[0] * in->q[0] + in->q[1] * in->q[1] + in->dq[0] * in->dq[0] + in->dq[1] * in->dq[1];
+    /* |S| and |q_v|^2 = |q|^2 + |dq|^2, summed in joint order */
+    for (j = 0; j < FW_NJ; ++j) {
+        s2 += s[j] * s[j];
+    }
+    norm_s = sqrtf(s2);
+    for (j = 0; j < FW_NJ; ++j) {
+        qv2 += in->q[j] * in->q[j];
+    }
+    for (j = 0; j < FW_NJ; ++j) {
+        qv2 += in->dq[j] * in->dq[j];
+    }
     qv = sqrtf(qv2);
     nu = 1.0f + p->lambda * sqrtf(p->eps + qv2);
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         const float unit = s[j] / (norm_s + p->eps_s);
         /* [GV2019] eq. 22 */
         const float pi_tr = in->ddelta[j] - p->h[j] * in->ddqd[j];
@@ -55,7 +64,7 @@ void ctl_asmc_step(const ctl_asmc_params_t *p, const model_t *md, ctl_asmc_state
     {
         const float rate = p->gamma0 + p->gamma1 * qv;
         const float a = p->ratio_tau > 0.0f ? in->dt / (p->ratio_tau + in->dt) : 1.0f;
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             const float ratio = fabsf(s[j]) / (norm_s + p->eps_s);
             st->rho[j] += a * (ratio - st->rho[j]);
             st->ktr[j] += in->dt * adapt(st->ktr[j], rate, st->rho[j], p->alpha, p->adapt_m[j],

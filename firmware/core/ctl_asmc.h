@@ -22,12 +22,12 @@
 #include "model.h"
 
 typedef struct {
-    float h[2];       /* s */
-    float ktr0[2];    /* rad/s */
-    float kc0[2];     /* rad/s */
+    float h[FW_NJ];       /* s */
+    float ktr0[FW_NJ];    /* rad/s */
+    float kc0[FW_NJ];     /* rad/s */
     float k_plus;     /* upper bound K+ */
     float mu;         /* lower bound mu (eq. 24) */
-    float adapt_m[2]; /* adaptation matrix M_ii */
+    float adapt_m[FW_NJ]; /* adaptation matrix M_ii */
     float gamma0;
     float gamma1;
     float alpha;
@@ -39,9 +39,9 @@ typedef struct {
 } ctl_asmc_params_t;
 
 typedef struct {
-    float ktr[2];
-    float kc[2];
-    float rho[2];
+    float ktr[FW_NJ];
+    float kc[FW_NJ];
+    float rho[FW_NJ];
     int init;
 } ctl_asmc_state_t;
 

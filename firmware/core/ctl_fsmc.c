@@ -7,10 +7,10 @@ void ctl_fsmc_reset(ctl_fsmc_state_t *st) { st->init = 0; }
 void ctl_fsmc_step(const ctl_fsmc_params_t *p, const model_t *md, ctl_fsmc_state_t *st,
                    const ctl_in_t *in, ctl_out_t *out)
 {
-    float g[2];
+    float g[FW_NJ];
     int j;
     model_gravity(md, in->q, g);
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         const float e = in->qd[j] - in->q[j];
         const float de = -in->ddelta[j]; /* e = -(q - q_d) */
         float s, ds, sat, eps, deps, u_eq, u_hit;

@@ -17,19 +17,19 @@
 #include "model.h"
 
 typedef struct {
-    float kp[2];
-    float ki[2];
-    float kd[2];
-    float eps_hat[2];  /* rad/s^2 ... in the units of ds */
-    float deps_max[2];
-    float delta[2];    /* boundary layer of sat(s / delta) */
-    float s_scale[2];
-    float ds_scale[2];
+    float kp[FW_NJ];
+    float ki[FW_NJ];
+    float kd[FW_NJ];
+    float eps_hat[FW_NJ];  /* rad/s^2 ... in the units of ds */
+    float deps_max[FW_NJ];
+    float delta[FW_NJ];    /* boundary layer of sat(s / delta) */
+    float s_scale[FW_NJ];
+    float ds_scale[FW_NJ];
 } ctl_fsmc_params_t;
 
 typedef struct {
-    float integral[2];
-    float s_prev[2];
+    float integral[FW_NJ];
+    float s_prev[FW_NJ];
     int init;
 } ctl_fsmc_state_t;
 

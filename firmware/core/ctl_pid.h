@@ -6,14 +6,16 @@
 #ifndef CTL_PID_H
 #define CTL_PID_H
 
+#include "fw_config.h" /* FW_NJ */
+
 typedef struct {
-    float kp[2]; /* N.m/rad */
-    float ki[2]; /* N.m/(rad.s) */
-    float kd[2]; /* N.m.s/rad */
+    float kp[FW_NJ]; /* N.m/rad */
+    float ki[FW_NJ]; /* N.m/(rad.s) */
+    float kd[FW_NJ]; /* N.m.s/rad */
 } ctl_pid_gains_t;
 
 typedef struct {
-    float integral[2]; /* rad.s */
+    float integral[FW_NJ]; /* rad.s */
 } ctl_pid_state_t;
 
 void ctl_pid_reset(ctl_pid_state_t *st);
@@ -23,7 +25,7 @@ void ctl_pid_reset(ctl_pid_state_t *st);
  * is clamped and the error would wind it further (conditional
  * integration). Writes tau (N.m).
  */
-void ctl_pid_step(const ctl_pid_gains_t *g, ctl_pid_state_t *st, const float delta[2],
-                  const float ddelta[2], float dt, float tau_max, float tau[2]);
+void ctl_pid_step(const ctl_pid_gains_t *g, ctl_pid_state_t *st, const float delta[FW_NJ],
+                  const float ddelta[FW_NJ], float dt, float tau_max, float tau[FW_NJ]);
 
 #endif /* CTL_PID_H */

@@ -3,7 +3,7 @@
 void ctl_smc_step(const ctl_smc_params_t *p, const ctl_in_t *in, ctl_out_t *out)
 {
     int j;
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         /* [GV2019] eq. 52: S = delta + H delta_dot */
         const float s = (in->q[j] - in->qd[j]) + p->h[j] * in->ddelta[j];
         /* [GV2019] eq. 51: tau = -K sign(S) */

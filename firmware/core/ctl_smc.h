@@ -9,8 +9,8 @@
 #include "ctl.h"
 
 typedef struct {
-    float k[2]; /* N.m */
-    float h[2]; /* s */
+    float k[FW_NJ]; /* N.m */
+    float h[FW_NJ]; /* s */
 } ctl_smc_params_t;
 
 void ctl_smc_step(const ctl_smc_params_t *p, const ctl_in_t *in, ctl_out_t *out);

@@ -14,14 +14,14 @@
 #include "model.h"
 
 typedef struct {
-    float integral[2];
-    float p0[2];
-    float r[2];
+    float integral[FW_NJ];
+    float p0[FW_NJ];
+    float r[FW_NJ];
     int init;
 } est_momentum_t;
 
 void est_momentum_reset(est_momentum_t *e);
-void est_momentum_step(est_momentum_t *e, const model_t *md, float k_o, const float q[2],
-                       const float dq[2], const float tau_m[2], float dt);
+void est_momentum_step(est_momentum_t *e, const model_t *md, float k_o, const float q[FW_NJ],
+                       const float dq[FW_NJ], const float tau_m[FW_NJ], float dt);
 
 #endif /* EST_MOMENTUM_H */

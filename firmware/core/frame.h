@@ -18,7 +18,12 @@
 #include <stddef.h>
 #include <stdint.h>
 
+/* a device whose longest message is over 16 bytes (more than 4 joints) sets the limit to 32 in
+ * its generated header (docs/protocol.md, "Joint count") */
+#include "gen/fw_joints.h"
+#ifndef FRAME_MAX_PAYLOAD
 #define FRAME_MAX_PAYLOAD 16u
+#endif
 /* id + payload + crc, COBS overhead (1 byte per 254), delimiter */
 #define FRAME_MAX_ENCODED (1u + FRAME_MAX_PAYLOAD + 2u + 2u + 1u)
 

@@ -3,6 +3,9 @@
 #include <math.h>
 #include <string.h>
 
+#include "frame.h"
+#include "fw_wire.h"
+#include "gen/fw_glue.h"
 #include "gen/proto_msgs.h"
 
 #define DEG2RAD 0.017453292519943295f
@@ -17,7 +20,7 @@ static void emit(fw_t *fw, fw_event_t ev)
 static void set_defaults(fw_params_t *p)
 {
     int j;
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         p->pid.kp[j] = 4.0f;
         p->pid.ki[j] = 20.0f;
         p->pid.kd[j] = 0.08f;
@@ -34,7 +37,7 @@ static void set_defaults(fw_params_t *p)
     p->motor.supply_v = 12.0f;
     p->motor.duty_max = 1.0f;
     p->motor.backemf_comp = 1;
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         p->smc.k[j] = 0.1f;
         p->smc.h[j] = 0.05f;
         p->asmc.h[j] = 0.05f;
@@ -117,37 +120,46 @@ static void control_reset(fw_t *fw)
 {
     ctl_pid_reset(&fw->pid);
     ctl_asmc_reset(&fw->asmc);
+    int j;
     ctl_fsmc_reset(&fw->fsmc);
-    fw->fsmc.integral[0] = fw->fsmc.integral[1] = 0.0f;
     imp_reset(&fw->imp);
-    sta_reset(&fw->sta[0]);
-    sta_reset(&fw->sta[1]);
     est_momentum_reset(&fw->est);
-    est_kf_reset(&fw->kf[0]);
-    est_kf_reset(&fw->kf[1]);
+    for (j = 0; j < FW_NJ; ++j) {
+        fw->fsmc.integral[j] = 0.0f;
+        sta_reset(&fw->sta[j]);
+        est_kf_reset(&fw->kf[j]);
+        fw->f_hat[j] = 0.0f;
+        fw->k_a[j] = 0.0f;
+        fw->k_b[j] = 0.0f;
+        fw->omega_f[j] = 0.0f;
+        fw->duty[j] = 0.0f;
+        fw->tau[j] = 0.0f;
+        fw->s[j] = 0.0f;
+    }
     fw->w = 1.0f;
-    fw->f_hat[0] = fw->f_hat[1] = 0.0f;
-    fw->k_a[0] = fw->k_a[1] = 0.0f;
-    fw->k_b[0] = fw->k_b[1] = 0.0f;
     fw->have_prev = 0;
-    fw->omega_f[0] = fw->omega_f[1] = 0.0f;
-    fw->duty[0] = fw->duty[1] = 0.0f;
-    fw->tau[0] = fw->tau[1] = 0.0f;
-    fw->s[0] = fw->s[1] = 0.0f;
     fw->enable = 0u;
 }
 
-static void enter_safe(fw_t *fw, uint16_t fault)
+static void zero_duties(fw_t *fw)
+{
+    int j;
+    for (j = 0; j < FW_NJ; ++j) {
+        fw->duty[j] = 0.0f;
+    }
+    fw->enable = 0u;
+}
+
+static void enter_safe(fw_t *fw, fw_faults_t fault)
 {
     const int was_safe = (fw->state == FW_STATE_SAFE);
-    fw->faults = (uint16_t)(fw->faults | fault);
+    fw->faults = (fw_faults_t)(fw->faults | fault);
     fw->recover_count = 0u;
     if (fw->state == FW_STATE_IDLE) {
         return; /* not armed: nothing to make safe, but the fault is reported */
     }
     fw->state = FW_STATE_SAFE;
-    fw->duty[0] = fw->duty[1] = 0.0f;
-    fw->enable = 0u;
+    zero_duties(fw);
     if (!was_safe) {
         emit(fw, FW_EV_SAFE_ENTER);
     }
@@ -202,103 +214,97 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
      * run with the next CONFIG: found by firmware/fuzz/fuzz_fw.c) */
     const fw_params_t before = *p;
     int ok = isfinite(v);
-    switch (pid) {
-    case PROTO_MSGS_PARAM_PARAM_ID_KP1_CHOICE: p->pid.kp[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_KP2_CHOICE: p->pid.kp[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_KI1_CHOICE: p->pid.ki[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_KI2_CHOICE: p->pid.ki[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_KD1_CHOICE: p->pid.kd[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_KD2_CHOICE: p->pid.kd[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_POT1_ZERO_COUNTS_CHOICE: p->pot[0].zero_counts = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_POT1_DEG_PER_COUNT_CHOICE: p->pot[0].per_count = v; ok = ok && v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_POT2_ZERO_COUNTS_CHOICE: p->pot[1].zero_counts = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_POT2_DEG_PER_COUNT_CHOICE: p->pot[1].per_count = v; ok = ok && v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_CUR1_ZERO_COUNTS_CHOICE: p->cur[0].zero_counts = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_CUR1_AMPS_PER_COUNT_CHOICE: p->cur[0].per_count = v; ok = ok && v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_CUR2_ZERO_COUNTS_CHOICE: p->cur[1].zero_counts = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_CUR2_AMPS_PER_COUNT_CHOICE: p->cur[1].per_count = v; ok = ok && v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MOTOR_R_OHM_CHOICE: p->motor.r_ohm = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MOTOR_KT_OUT_CHOICE: p->motor.kt_out = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MOTOR_KE_OUT_CHOICE: p->motor.ke_out = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_SUPPLY_V_CHOICE: p->motor.supply_v = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_TAU_MAX_CHOICE: p->tau_max = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_DUTY_MAX_CHOICE: p->motor.duty_max = v; ok = finite_pos(v) && v <= 1.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_BACKEMF_COMP_CHOICE: p->motor.backemf_comp = v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_SPEED_FILTER_HZ_CHOICE: p->speed_filter_hz = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_TRAJ_STEEPNESS_CHOICE: fw->traj.steepness = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_TRAJ_SHAPE_CHOICE: fw->traj.shape = v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_Q1_MIN_DEG_CHOICE: p->q_min_deg[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_Q1_MAX_DEG_CHOICE: p->q_max_deg[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_Q2_MIN_DEG_CHOICE: p->q_min_deg[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_Q2_MAX_DEG_CHOICE: p->q_max_deg[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_POT_RAIL_MARGIN_CHOICE: p->pot_rail_margin = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_CURRENT_MAX_A_CHOICE: p->current_max_a = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_OVERCURRENT_A_CHOICE: p->overcurrent_a = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_OVERCURRENT_MS_CHOICE: p->overcurrent_ms = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_LIMIT_NM_CHOICE: p->interaction_limit = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_MS_CHOICE: p->interaction_ms = v; ok = ok && v >= 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_SMC_K1_CHOICE: p->smc.k[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_SMC_K2_CHOICE: p->smc.k[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_SMC_H1_CHOICE: p->smc.h[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_SMC_H2_CHOICE: p->smc.h[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_H1_CHOICE: p->asmc.h[0] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_H2_CHOICE: p->asmc.h[1] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KTR0_1_CHOICE: p->asmc.ktr0[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KTR0_2_CHOICE: p->asmc.ktr0[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KC0_1_CHOICE: p->asmc.kc0[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KC0_2_CHOICE: p->asmc.kc0[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KPLUS_CHOICE: p->asmc.k_plus = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_MU_CHOICE: p->asmc.mu = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ADAPT_M1_CHOICE: p->asmc.adapt_m[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ADAPT_M2_CHOICE: p->asmc.adapt_m[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA0_CHOICE: p->asmc.gamma0 = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA1_CHOICE: p->asmc.gamma1 = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ALPHA_CHOICE: p->asmc.alpha = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_LAMBDA_CHOICE: p->asmc.lambda = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_CHOICE: p->asmc.eps = v; ok = ok && v >= 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_S_CHOICE: p->asmc.eps_s = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_RATIO_TAU_CHOICE: p->asmc.ratio_tau = v; ok = ok && v >= 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_ASMC_YIELD_CHOICE:
-        p->asmc.yield = v != 0.0f;
-        p->imp.yield = p->asmc.yield;
-        break;
-    case PROTO_MSGS_PARAM_PARAM_ID_IMP_R_CHOICE: p->imp.r = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_IMP_B_CHOICE: p->imp.b = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_IMP_C_CHOICE: p->imp.c = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_IMP_KR_CHOICE: p->imp.k_r = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_IMP_KY_CHOICE: p->imp.k_y = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_IMP_ENABLE_CHOICE: p->imp.enable = v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KP1_CHOICE: p->fsmc.kp[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KP2_CHOICE: p->fsmc.kp[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KI1_CHOICE: p->fsmc.ki[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KI2_CHOICE: p->fsmc.ki[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KD1_CHOICE: p->fsmc.kd[0] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_KD2_CHOICE: p->fsmc.kd[1] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_EPS_HAT1_CHOICE: p->fsmc.eps_hat[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_EPS_HAT2_CHOICE: p->fsmc.eps_hat[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DEPS_MAX1_CHOICE: p->fsmc.deps_max[0] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DEPS_MAX2_CHOICE: p->fsmc.deps_max[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DELTA1_CHOICE: p->fsmc.delta[0] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DELTA2_CHOICE: p->fsmc.delta[1] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_S_SCALE1_CHOICE: p->fsmc.s_scale[0] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_S_SCALE2_CHOICE: p->fsmc.s_scale[1] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DS_SCALE1_CHOICE: p->fsmc.ds_scale[0] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_FSMC_DS_SCALE2_CHOICE: p->fsmc.ds_scale[1] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_M1_CHOICE: p->model.m[0] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_M2_CHOICE: p->model.m[1] = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_A_CHOICE: p->model.g1a = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_B_CHOICE: p->model.g1b = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_B_CHOICE: p->model.fric_b[0] = p->model.fric_b[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_C_CHOICE: p->model.fric_c[0] = p->model.fric_c[1] = v; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_DIFF_MODE_CHOICE: p->diff_mode = v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_STA_L_CHOICE: p->sta_l = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_EST_KO_CHOICE: p->est_ko = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_EST_SOURCE_CHOICE: p->est_source = v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_EST_KIND_CHOICE: p->est_kind = v != 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_TAU_CHOICE: p->est_q_tau = v; ok = finite_pos(v); break;
-    case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_ACC_CHOICE: p->est_q_acc = v; ok = ok && v >= 0.0f; break;
-    case PROTO_MSGS_PARAM_PARAM_ID_EST_R_CHOICE: p->est_r = v; ok = finite_pos(v); break;
-    default: ok = 0; break;
+    fw_joint_param_t kind;
+    int j;
+    if (fw_joint_param(pid, &kind, &j)) {
+        /* a per-joint parameter (KP1 .. KPn, POT1_ZERO_COUNTS ..): its joint j, 0-based */
+        switch (kind) {
+        case FW_JP_KP: p->pid.kp[j] = v; break;
+        case FW_JP_KI: p->pid.ki[j] = v; break;
+        case FW_JP_KD: p->pid.kd[j] = v; break;
+        case FW_JP_POT_ZERO_COUNTS: p->pot[j].zero_counts = v; break;
+        case FW_JP_POT_DEG_PER_COUNT: p->pot[j].per_count = v; ok = ok && v != 0.0f; break;
+        case FW_JP_CUR_ZERO_COUNTS: p->cur[j].zero_counts = v; break;
+        case FW_JP_CUR_AMPS_PER_COUNT: p->cur[j].per_count = v; ok = ok && v != 0.0f; break;
+        case FW_JP_Q_MIN_DEG: p->q_min_deg[j] = v; break;
+        case FW_JP_Q_MAX_DEG: p->q_max_deg[j] = v; break;
+        case FW_JP_SMC_K: p->smc.k[j] = v; break;
+        case FW_JP_SMC_H: p->smc.h[j] = v; break;
+        case FW_JP_ASMC_H: p->asmc.h[j] = v; ok = finite_pos(v); break;
+        case FW_JP_ASMC_KTR0: p->asmc.ktr0[j] = v; break;
+        case FW_JP_ASMC_KC0: p->asmc.kc0[j] = v; break;
+        case FW_JP_ASMC_ADAPT_M: p->asmc.adapt_m[j] = v; break;
+        case FW_JP_FSMC_KP: p->fsmc.kp[j] = v; break;
+        case FW_JP_FSMC_KI: p->fsmc.ki[j] = v; break;
+        case FW_JP_FSMC_KD: p->fsmc.kd[j] = v; ok = finite_pos(v); break;
+        case FW_JP_FSMC_EPS_HAT: p->fsmc.eps_hat[j] = v; break;
+        case FW_JP_FSMC_DEPS_MAX: p->fsmc.deps_max[j] = v; break;
+        case FW_JP_FSMC_DELTA: p->fsmc.delta[j] = v; ok = finite_pos(v); break;
+        case FW_JP_FSMC_S_SCALE: p->fsmc.s_scale[j] = v; ok = finite_pos(v); break;
+        case FW_JP_FSMC_DS_SCALE: p->fsmc.ds_scale[j] = v; ok = finite_pos(v); break;
+        case FW_JP_MODEL_M: p->model.m[j] = v; ok = finite_pos(v); break;
+        case FW_JP_COUNT:
+        default: ok = 0; break;
+        }
+    } else {
+        switch (pid) {
+        case PROTO_MSGS_PARAM_PARAM_ID_MOTOR_R_OHM_CHOICE: p->motor.r_ohm = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_MOTOR_KT_OUT_CHOICE: p->motor.kt_out = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_MOTOR_KE_OUT_CHOICE: p->motor.ke_out = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_SUPPLY_V_CHOICE: p->motor.supply_v = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_TAU_MAX_CHOICE: p->tau_max = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_DUTY_MAX_CHOICE: p->motor.duty_max = v; ok = finite_pos(v) && v <= 1.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_BACKEMF_COMP_CHOICE: p->motor.backemf_comp = v != 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_SPEED_FILTER_HZ_CHOICE: p->speed_filter_hz = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_TRAJ_STEEPNESS_CHOICE: fw->traj.steepness = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_TRAJ_SHAPE_CHOICE: fw->traj.shape = v != 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_POT_RAIL_MARGIN_CHOICE: p->pot_rail_margin = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_CURRENT_MAX_A_CHOICE: p->current_max_a = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_OVERCURRENT_A_CHOICE: p->overcurrent_a = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_OVERCURRENT_MS_CHOICE: p->overcurrent_ms = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_LIMIT_NM_CHOICE: p->interaction_limit = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_MS_CHOICE: p->interaction_ms = v; ok = ok && v >= 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_KPLUS_CHOICE: p->asmc.k_plus = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_MU_CHOICE: p->asmc.mu = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA0_CHOICE: p->asmc.gamma0 = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_GAMMA1_CHOICE: p->asmc.gamma1 = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_ALPHA_CHOICE: p->asmc.alpha = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_LAMBDA_CHOICE: p->asmc.lambda = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_CHOICE: p->asmc.eps = v; ok = ok && v >= 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_EPS_S_CHOICE: p->asmc.eps_s = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_RATIO_TAU_CHOICE: p->asmc.ratio_tau = v; ok = ok && v >= 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_ASMC_YIELD_CHOICE:
+            p->asmc.yield = v != 0.0f;
+            p->imp.yield = p->asmc.yield;
+            break;
+        case PROTO_MSGS_PARAM_PARAM_ID_IMP_R_CHOICE: p->imp.r = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_IMP_B_CHOICE: p->imp.b = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_IMP_C_CHOICE: p->imp.c = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_IMP_KR_CHOICE: p->imp.k_r = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_IMP_KY_CHOICE: p->imp.k_y = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_IMP_ENABLE_CHOICE: p->imp.enable = v != 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_A_CHOICE: p->model.g1a = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_MODEL_G1_B_CHOICE: p->model.g1b = v; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_B_CHOICE:
+            for (j = 0; j < FW_NJ; ++j) {
+                p->model.fric_b[j] = v; /* one value for every joint */
+            }
+            break;
+        case PROTO_MSGS_PARAM_PARAM_ID_MODEL_FRIC_C_CHOICE:
+            for (j = 0; j < FW_NJ; ++j) {
+                p->model.fric_c[j] = v;
+            }
+            break;
+        case PROTO_MSGS_PARAM_PARAM_ID_DIFF_MODE_CHOICE: p->diff_mode = v != 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_STA_L_CHOICE: p->sta_l = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_EST_KO_CHOICE: p->est_ko = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_EST_SOURCE_CHOICE: p->est_source = v != 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_EST_KIND_CHOICE: p->est_kind = v != 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_TAU_CHOICE: p->est_q_tau = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_ACC_CHOICE: p->est_q_acc = v; ok = ok && v >= 0.0f; break;
+        case PROTO_MSGS_PARAM_PARAM_ID_EST_R_CHOICE: p->est_r = v; ok = finite_pos(v); break;
+        default: ok = 0; break;
+        }
     }
     if (!ok) {
         *p = before;
@@ -325,12 +331,16 @@ static fw_status_t on_param(fw_t *fw, const uint8_t *payload, size_t len)
 static fw_status_t on_waypoint(fw_t *fw, const uint8_t *payload, size_t len)
 {
     struct proto_msgs_waypoint_t m;
+    float q[FW_NJ];
+    int j;
     if (proto_msgs_waypoint_unpack(&m, payload, len) != 0) {
         return FW_ERR_LENGTH;
     }
-    if (traj_set_waypoint(&fw->traj, m.index, proto_msgs_waypoint_t_decode(m.t),
-                          proto_msgs_waypoint_q1_decode(m.q1) * DEG2RAD,
-                          proto_msgs_waypoint_q2_decode(m.q2) * DEG2RAD) != 0) {
+    fw_waypoint_q_deg(&m, q);
+    for (j = 0; j < FW_NJ; ++j) {
+        q[j] *= DEG2RAD;
+    }
+    if (traj_set_waypoint(&fw->traj, m.index, proto_msgs_waypoint_t_decode(m.t), q) != 0) {
         if (fw->bad_waypoint == 0xFFu) {
             fw->bad_waypoint = m.index;
         }
@@ -376,8 +386,10 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
         fw->traj.n = c.n_waypoints;
         /* first-order low-pass, exact discretisation: a = 1 - exp(-2 pi fc dt) */
         fw->alpha = 1.0f - expf(-6.2831853f * fw->p.speed_filter_hz * dt);
-        est_kf_params(&fw->kfp[0], fw->p.model.m[0], dt, fw->p.est_r, fw->p.est_q_tau, fw->p.est_q_acc);
-        est_kf_params(&fw->kfp[1], fw->p.model.m[1], dt, fw->p.est_r, fw->p.est_q_tau, fw->p.est_q_acc);
+        int j;
+        for (j = 0; j < FW_NJ; ++j) {
+            est_kf_params(&fw->kfp[j], fw->p.model.m[j], dt, fw->p.est_r, fw->p.est_q_tau, fw->p.est_q_acc);
+        }
         control_reset(fw);
         fw->faults = 0u;
         memset(fw->implausible, 0, sizeof(fw->implausible));
@@ -394,8 +406,7 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
         /* not armed: the bridges go off too (a CONFIG refused mid-run kept them driving,
          * unguarded: found by firmware/fuzz/fuzz_fw.c) */
         fw->state = FW_STATE_IDLE;
-        fw->duty[0] = fw->duty[1] = 0.0f;
-        fw->enable = 0u;
+        zero_duties(fw);
         emit(fw, FW_EV_CONFIG_REJECTED);
     }
     if (proto_msgs_config_ack_pack(buf, &a, sizeof(buf)) < 0) {
@@ -488,7 +499,7 @@ static uint32_t timeout_ticks(const fw_t *fw)
     return t ? t : 1u;
 }
 
-static void check_plausible(fw_t *fw, int idx, int bad, uint16_t fault)
+static void check_plausible(fw_t *fw, int idx, int bad, fw_faults_t fault)
 {
     if (bad) {
         if (fw->implausible[idx] < 255u) {
@@ -502,20 +513,18 @@ static void check_plausible(fw_t *fw, int idx, int bad, uint16_t fault)
     }
 }
 
-static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
+static void control_step(fw_t *fw, const uint16_t adc_pot[FW_NJ], const uint16_t adc_cur[FW_NJ])
 {
     const float dt = (float)fw->period_ticks / (float)fw->tick_rate_hz;
     const float t = (float)(fw->tick - fw->t0) / (float)fw->tick_rate_hz;
-    const uint16_t adc_pot[2] = {s->adc_pot1, s->adc_pot2};
-    const uint16_t adc_cur[2] = {s->adc_cur1, s->adc_cur2};
     const fw_params_t *p = &fw->p;
     traj_sample_t r;
     ctl_in_t in;
     ctl_out_t out;
-    float tau_m[2];
+    float tau_m[FW_NJ];
     int j;
     traj_eval(&fw->traj, t, &r);
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         const float amps = ((float)adc_cur[j] - p->cur[j].zero_counts) * p->cur[j].per_count;
         in.q[j] = ((float)adc_pot[j] - p->pot[j].zero_counts) * p->pot[j].per_count * DEG2RAD;
         if (fw->implausible[j] > 0u && fw->have_prev) {
@@ -538,9 +547,9 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
 
     /* interaction torque (the momentum observer or the Kalman filter) and weighting ([GV2019] eq. 5-6) */
     if (p->est_kind) { /* only the estimator chosen at CONFIG runs */
-        float g[2];
+        float g[FW_NJ];
         model_gravity(&p->model, in.q, g);
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             est_kf_step(&fw->kf[j], &fw->kfp[j], in.q[j]);
             /* the input over the next step: motor torque, gravity, nominal friction */
             fw->kf[j].u = tau_m[j] + g[j] - model_friction(&p->model, j, fw->kf[j].x[1]);
@@ -548,11 +557,12 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
         }
     } else {
         est_momentum_step(&fw->est, &p->model, p->est_ko, in.q, in.dq, tau_m, dt);
-        fw->f_hat[0] = in.f_hat[0] = fw->est.r[0];
-        fw->f_hat[1] = in.f_hat[1] = fw->est.r[1];
+        for (j = 0; j < FW_NJ; ++j) {
+            fw->f_hat[j] = in.f_hat[j] = fw->est.r[j];
+        }
     }
     /* SR-6 the device must not force the patient beyond the physician's limit */
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         if (fabsf(in.f_hat[j]) > p->interaction_limit) {
             fw->interaction_ticks[j] += fw->period_ticks;
             if ((float)fw->interaction_ticks[j] * 1000.0f / (float)fw->tick_rate_hz >= p->interaction_ms) {
@@ -568,19 +578,19 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
     /* desired trajectory: the plan, shaped by eq. 7 under the impedance controller */
     if (fw->controller == FW_CTL_ASMC) {
         imp_shape(&p->imp, &fw->imp, fw->w, r.q, r.dq, r.ddq, in.q, in.dq, dt);
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             in.qd[j] = fw->imp.qd[j];
             in.dqd[j] = fw->imp.dqd[j];
             in.ddqd[j] = fw->imp.ddqd[j];
         }
     } else {
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             in.qd[j] = r.q[j];
             in.dqd[j] = r.dq[j];
             in.ddqd[j] = r.ddq[j];
         }
     }
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         fw->q_d[j] = in.qd[j];
         /* delta_b: [GV2019] eq. 44-48 (STA on delta_a) or the filtered speed minus dq_d */
         in.ddelta[j] = p->diff_mode ? sta_step(&fw->sta[j], in.q[j] - in.qd[j], p->sta_l, dt)
@@ -595,18 +605,19 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
     case FW_CTL_FSMC: ctl_fsmc_step(&p->fsmc, &p->model, &fw->fsmc, &in, &out); break;
     case FW_CTL_PID:
     default: {
-        float delta[2];
-        delta[0] = in.q[0] - in.qd[0];
-        delta[1] = in.q[1] - in.qd[1];
+        float delta[FW_NJ];
+        for (j = 0; j < FW_NJ; ++j) {
+            delta[j] = in.q[j] - in.qd[j];
+        }
         ctl_pid_step(&p->pid, &fw->pid, delta, in.ddelta, dt, p->tau_max, out.tau);
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             out.s[j] = delta[j];
             out.k_a[j] = out.k_b[j] = 0.0f;
         }
         break;
     }
     }
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         float tau = out.tau[j];
         if (tau > p->tau_max) {
             tau = p->tau_max;
@@ -619,45 +630,31 @@ static void control_step(fw_t *fw, const struct proto_msgs_sensor_t *s)
         fw->k_b[j] = out.k_b[j];
         fw->duty[j] = motor_duty(&p->motor, tau, in.dq[j]);
     }
-    fw->enable = 3u;
+    fw->enable = FW_ENABLE_ALL;
 }
-
-/* A value beyond its signal's wire range goes out as the range's end, NaN as 0: the
- * generated encoders convert float to integer, which is undefined behaviour out of range
- * (found by firmware/fuzz/fuzz_fw.c). The range is the field's, read back through the
- * generated decoder. */
-static float wire(float v, float lo, float hi)
-{
-    if (v != v) {
-        return 0.0f;
-    }
-    return v < lo ? lo : (v > hi ? hi : v);
-}
-#define ENC_S16(sig, v) \
-    proto_msgs_##sig##_encode(wire((v), proto_msgs_##sig##_decode(INT16_MIN), proto_msgs_##sig##_decode(INT16_MAX)))
-#define ENC_U16(sig, v) proto_msgs_##sig##_encode(wire((v), 0.0f, proto_msgs_##sig##_decode(UINT16_MAX)))
 
 static fw_status_t send_outputs(fw_t *fw)
 {
     struct proto_msgs_telem_ref_t tr;
     struct proto_msgs_telem_ctrl_t tc;
     struct proto_msgs_command_t c;
-    uint8_t buf[8];
+    uint8_t buf[FRAME_MAX_PAYLOAD];
     fw_status_t st;
     const float rad2deg = 57.29577951308232f;
+    float q_d_deg[FW_NJ];
+    int j;
 
+    for (j = 0; j < FW_NJ; ++j) {
+        q_d_deg[j] = fw->q_d[j] * rad2deg;
+    }
     tr.tick = fw->tick_raw;
     tr.controller = fw->controller;
-    tr.q_d1 = ENC_S16(telem_ref_q_d1, fw->q_d[0] * rad2deg);
-    tr.q_d2 = ENC_S16(telem_ref_q_d2, fw->q_d[1] * rad2deg);
+    fw_pack_telem_ref(&tr, q_d_deg);
     tr.bad_frames = fw->bad_frames;
     (void)proto_msgs_telem_ref_pack(buf, &tr, sizeof(buf));
     st = send(fw, PROTO_MSGS_TELEM_REF_FRAME_ID, buf, PROTO_MSGS_TELEM_REF_LENGTH);
 
-    tc.tau1 = ENC_S16(telem_ctrl_tau1, fw->tau[0]);
-    tc.tau2 = ENC_S16(telem_ctrl_tau2, fw->tau[1]);
-    tc.s1 = ENC_S16(telem_ctrl_s1, fw->s[0]);
-    tc.s2 = ENC_S16(telem_ctrl_s2, fw->s[1]);
+    fw_pack_telem_ctrl(&tc, fw->tau, fw->s);
     (void)proto_msgs_telem_ctrl_pack(buf, &tc, sizeof(buf));
     if (send(fw, PROTO_MSGS_TELEM_CTRL_FRAME_ID, buf, PROTO_MSGS_TELEM_CTRL_LENGTH) != FW_OK) {
         st = FW_ERR_SEND;
@@ -666,17 +663,13 @@ static fw_status_t send_outputs(fw_t *fw)
     if (fw->telemetry_level >= 1u) {
         struct proto_msgs_telem_gain_t tg;
         struct proto_msgs_telem_imp_t ti;
-        tg.k_a1 = ENC_U16(telem_gain_k_a1, fw->k_a[0]);
-        tg.k_a2 = ENC_U16(telem_gain_k_a2, fw->k_a[1]);
-        tg.k_b1 = ENC_U16(telem_gain_k_b1, fw->k_b[0]);
-        tg.k_b2 = ENC_U16(telem_gain_k_b2, fw->k_b[1]);
+        fw_pack_telem_gain(&tg, fw->k_a, fw->k_b);
         (void)proto_msgs_telem_gain_pack(buf, &tg, sizeof(buf));
         if (send(fw, PROTO_MSGS_TELEM_GAIN_FRAME_ID, buf, PROTO_MSGS_TELEM_GAIN_LENGTH) != FW_OK) {
             st = FW_ERR_SEND;
         }
-        ti.w = ENC_U16(telem_imp_w, fw->w);
-        ti.f_hat1 = ENC_S16(telem_imp_f_hat1, fw->f_hat[0]);
-        ti.f_hat2 = ENC_S16(telem_imp_f_hat2, fw->f_hat[1]);
+        ti.w = FW_ENC_U16(telem_imp_w, fw->w);
+        fw_pack_telem_imp(&ti, fw->f_hat);
         ti.ddelta_src = (uint8_t)fw->p.diff_mode;
         ti.spare = 0u;
         (void)proto_msgs_telem_imp_pack(buf, &ti, sizeof(buf));
@@ -687,11 +680,7 @@ static fw_status_t send_outputs(fw_t *fw)
 
     c.tick_echo = fw->tick_raw;
     c.state = (uint8_t)fw->state;
-    c.duty1 = ENC_S16(command_duty1, fw->duty[0]);
-    c.duty2 = ENC_S16(command_duty2, fw->duty[1]);
-    c.enable1 = (uint8_t)(fw->enable & 1u);
-    c.enable2 = (uint8_t)((fw->enable >> 1) & 1u);
-    c.faults = (uint16_t)(fw->faults & 0x3FFFu);
+    fw_pack_command(&c, fw->duty, fw->enable, fw->faults);
     (void)proto_msgs_command_pack(buf, &c, sizeof(buf));
     if (send(fw, PROTO_MSGS_COMMAND_FRAME_ID, buf, PROTO_MSGS_COMMAND_LENGTH) != FW_OK) {
         st = FW_ERR_SEND;
@@ -703,14 +692,14 @@ static int control_tick(const fw_t *fw) { return ((fw->tick - fw->t0) % fw->peri
 
 static void try_recover(fw_t *fw)
 {
-    if (fw->state != FW_STATE_SAFE || (fw->faults & (uint16_t)~FW_FAULTS_SELF_CLEARING) != 0u) {
+    if (fw->state != FW_STATE_SAFE || (fw->faults & (fw_faults_t)~FW_FAULTS_SELF_CLEARING) != 0u) {
         return;
     }
     if (fw->recover_count < 255u) {
         fw->recover_count++;
     }
     if (fw->recover_count >= FW_RECOVER_FRAMES) {
-        fw->faults = (uint16_t)(fw->faults & (uint16_t)~FW_FAULTS_SELF_CLEARING);
+        fw->faults = (fw_faults_t)(fw->faults & (fw_faults_t)~FW_FAULTS_SELF_CLEARING);
         control_reset(fw);
         fw->state = FW_STATE_RUN;
         emit(fw, FW_EV_SAFE_EXIT);
@@ -720,6 +709,8 @@ static void try_recover(fw_t *fw)
 static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint32_t now_us)
 {
     struct proto_msgs_sensor_t s;
+    uint16_t pot[FW_NJ];
+    uint16_t cur[FW_NJ];
     uint32_t gap;
     int j;
     if (proto_msgs_sensor_unpack(&s, payload, len) != 0) {
@@ -740,17 +731,14 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
     } else {
         try_recover(fw);
     }
+    fw_sensor_adc(&s, pot, cur);
     {
-        const uint16_t pot[2] = {s.adc_pot1, s.adc_pot2};
-        const uint16_t cur[2] = {s.adc_cur1, s.adc_cur2};
         const float margin = fw->p.pot_rail_margin;
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             const float c = (float)pot[j];
             const float amps = ((float)cur[j] - fw->p.cur[j].zero_counts) * fw->p.cur[j].per_count;
-            check_plausible(fw, j, c <= margin || c >= (float)FW_ADC_MAX - margin,
-                            (uint16_t)(FW_FAULT_POT1 << j));
-            check_plausible(fw, 2 + j, fabsf(amps) > fw->p.current_max_a,
-                            (uint16_t)(FW_FAULT_CUR1 << j));
+            check_plausible(fw, j, c <= margin || c >= (float)FW_ADC_MAX - margin, FW_FAULT_POT(j));
+            check_plausible(fw, FW_NJ + j, fabsf(amps) > fw->p.current_max_a, FW_FAULT_CUR(j));
             /* SR-2 sustained overcurrent: |I| above the limit for overcurrent_ms, timed from
              * the first sample above it. The timer restarts only after
              * FW_OVERCURRENT_RELEASE_MS with every sample at or below the limit: the sensor's
@@ -780,17 +768,16 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
                 }
             }
         }
-        if (s.status & 1u) {
-            enter_safe(fw, FW_FAULT_DIAG1);
-        }
-        if (s.status & 2u) {
-            enter_safe(fw, FW_FAULT_DIAG2);
+        for (j = 0; j < FW_NJ; ++j) {
+            if ((((unsigned)s.status >> (unsigned)j) & 1u) != 0u) {
+                enter_safe(fw, FW_FAULT_DIAG(j));
+            }
         }
     }
     if (!control_tick(fw)) {
         return FW_OK;
     }
-    control_step(fw, &s);
+    control_step(fw, pot, cur);
     return send_outputs(fw);
 }
 
@@ -890,7 +877,7 @@ void fw_on_bad_frame(fw_t *fw)
 void fw_poll(fw_t *fw, uint32_t now_us)
 {
     uint32_t guard_ms;
-    uint16_t fault;
+    fw_faults_t fault;
     if (!fw->have_rx_us || fw->state != FW_STATE_RUN) {
         return;
     }

@@ -30,21 +30,23 @@
 
 typedef enum { FW_STATE_IDLE = 0, FW_STATE_RUN = 1, FW_STATE_SAFE = 2 } fw_state_t;
 
-/* COMMAND.faults bits (docs/protocol.md). */
-#define FW_FAULT_LINK_SILENCE (1u << 0)
-#define FW_FAULT_BAD_FRAMES (1u << 1)
-#define FW_FAULT_POT1 (1u << 2)
-#define FW_FAULT_POT2 (1u << 3)
-#define FW_FAULT_CUR1 (1u << 4)
-#define FW_FAULT_CUR2 (1u << 5)
-#define FW_FAULT_DIAG1 (1u << 6)
-#define FW_FAULT_DIAG2 (1u << 7)
-#define FW_FAULT_WALL_GUARD (1u << 8)
-#define FW_FAULT_OVERCURRENT (1u << 9)
-#define FW_FAULT_JOINT_LIMIT (1u << 10)
-#define FW_FAULT_INTERACTION (1u << 11)
+/* COMMAND.faults bits (docs/protocol.md): the link, then one bit per joint j (0-based) for its
+ * potentiometer, its current sensor and its H-bridge DIAG, then the device-wide reactions. For
+ * the orthosis (FW_NJ 2): POT1 bit 2, POT2 3, CUR1 4, CUR2 5, DIAG1 6, DIAG2 7, WALL_GUARD 8,
+ * OVERCURRENT 9, JOINT_LIMIT 10, INTERACTION 11 (firmware_link/devicecat.py fault_names). */
+#define FW_FAULT_LINK_SILENCE ((fw_faults_t)(1u << 0))
+#define FW_FAULT_BAD_FRAMES ((fw_faults_t)(1u << 1))
+#define FW_FAULT_POT(j) ((fw_faults_t)(1u << (2 + (j))))
+#define FW_FAULT_CUR(j) ((fw_faults_t)(1u << (2 + FW_NJ + (j))))
+#define FW_FAULT_DIAG(j) ((fw_faults_t)(1u << (2 + 2 * FW_NJ + (j))))
+#define FW_FAULT_WALL_GUARD ((fw_faults_t)(1u << (2 + 3 * FW_NJ)))
+#define FW_FAULT_OVERCURRENT ((fw_faults_t)(1u << (3 + 3 * FW_NJ)))
+#define FW_FAULT_JOINT_LIMIT ((fw_faults_t)(1u << (4 + 3 * FW_NJ)))
+#define FW_FAULT_INTERACTION ((fw_faults_t)(1u << (5 + 3 * FW_NJ)))
 /* Faults that clear by themselves once good SENSOR frames resume. */
-#define FW_FAULTS_SELF_CLEARING (FW_FAULT_LINK_SILENCE | FW_FAULT_BAD_FRAMES | FW_FAULT_WALL_GUARD)
+#define FW_FAULTS_SELF_CLEARING ((fw_faults_t)(FW_FAULT_LINK_SILENCE | FW_FAULT_BAD_FRAMES | FW_FAULT_WALL_GUARD))
+/* COMMAND.enable: every bridge on */
+#define FW_ENABLE_ALL ((uint8_t)((1u << FW_NJ) - 1u))
 
 typedef enum {
     FW_EV_HELLO,
@@ -79,13 +81,13 @@ typedef struct {
     float est_q_tau;       /* (N.m)^2/s */
     float est_q_acc;       /* (rad/s)^2/s */
     float est_r;           /* rad^2 */
-    fw_calib_t pot[2];
-    fw_calib_t cur[2];
+    fw_calib_t pot[FW_NJ];
+    fw_calib_t cur[FW_NJ];
     motor_model_t motor;
     float tau_max;         /* N.m */
     float speed_filter_hz; /* derivative low-pass cut-off */
-    float q_min_deg[2];
-    float q_max_deg[2];
+    float q_min_deg[FW_NJ];
+    float q_max_deg[FW_NJ];
     float pot_rail_margin; /* counts from either rail that mean open/short */
     float current_max_a;   /* |I| above this is implausible */
     float overcurrent_a;   /* |I| above this for overcurrent_ms: sustained overcurrent */
@@ -96,7 +98,7 @@ typedef struct {
 
 typedef struct {
     const fw_io_t *io;
-    void (*on_event)(void *ctx, fw_event_t ev, uint32_t tick, uint16_t faults);
+    void (*on_event)(void *ctx, fw_event_t ev, uint32_t tick, fw_faults_t faults);
     void *event_ctx;
 
     /* handshake and configuration */
@@ -130,32 +132,32 @@ typedef struct {
     ctl_asmc_state_t asmc;
     ctl_fsmc_state_t fsmc;
     imp_state_t imp;
-    sta_t sta[2];
+    sta_t sta[FW_NJ];
     est_momentum_t est;
-    est_kf_t kf[2];
-    est_kf_params_t kfp[2];
+    est_kf_t kf[FW_NJ];
+    est_kf_params_t kfp[FW_NJ];
     float w;
-    float f_hat[2];
-    float k_a[2];
-    float k_b[2];
+    float f_hat[FW_NJ];
+    float k_a[FW_NJ];
+    float k_b[FW_NJ];
     int have_prev;
-    float prev_q[2];
-    float omega_f[2];
+    float prev_q[FW_NJ];
+    float omega_f[FW_NJ];
     float alpha;             /* derivative filter coefficient */
-    float duty[2];
-    uint8_t enable;
-    float tau[2];
-    float s[2];
-    float q_d[2];
+    float duty[FW_NJ];
+    uint8_t enable;          /* bit j: joint j's bridge enabled */
+    float tau[FW_NJ];
+    float s[FW_NJ];
+    float q_d[FW_NJ];
 
     /* safety */
-    uint16_t faults;
+    fw_faults_t faults;
     uint8_t recover_count;
     uint8_t bad_consecutive;
-    uint8_t implausible[4];
-    uint32_t overcurrent_ticks[2]; /* SR-2: ticks since the first sample above the limit (0: none) */
-    uint32_t overcurrent_quiet[2]; /* SR-2: ticks since the last sample above the limit */
-    uint32_t interaction_ticks[2];
+    uint8_t implausible[2 * FW_NJ]; /* SR-1 debounce: the pots, then the current sensors */
+    uint32_t overcurrent_ticks[FW_NJ]; /* SR-2: ticks since the first sample above the limit (0: none) */
+    uint32_t overcurrent_quiet[FW_NJ]; /* SR-2: ticks since the last sample above the limit */
+    uint32_t interaction_ticks[FW_NJ];
 
     /* counters */
     uint16_t bad_frames;

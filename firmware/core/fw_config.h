@@ -5,6 +5,10 @@
 #ifndef FW_CONFIG_H
 #define FW_CONFIG_H
 
+/* FW_NJ, the device's joint count, and what follows from it: generated from the catalogue
+ * (firmware_link/codegen.py; core/gen is the orthosis's, 2 joints) */
+#include "gen/fw_joints.h"
+
 #define FW_PROTOCOL_VERSION 2u
 #define FW_VERSION_MAJOR 0u
 #define FW_VERSION_MINOR 1u

@@ -2,14 +2,18 @@
 
 #include <math.h>
 
-float imp_weight(const imp_params_t *p, const float f_hat[2])
+float imp_weight(const imp_params_t *p, const float f_hat[FW_NJ])
 {
-    float x;
+    float x, f2 = 0.0f;
+    int j;
     if (!p->enable) {
         return 1.0f;
     }
+    for (j = 0; j < FW_NJ; ++j) {
+        f2 += f_hat[j] * f_hat[j];
+    }
     /* [GV2019] eq. 5: h = |f|^2 - R^2 */
-    x = -p->c * (f_hat[0] * f_hat[0] + f_hat[1] * f_hat[1] - p->r * p->r);
+    x = -p->c * (f2 - p->r * p->r);
     if (x > 60.0f) {
         x = 60.0f;
     } else if (x < -60.0f) {
@@ -21,13 +25,13 @@ float imp_weight(const imp_params_t *p, const float f_hat[2])
 
 void imp_reset(imp_state_t *st) { st->init = 0; }
 
-void imp_shape(const imp_params_t *p, imp_state_t *st, float w, const float qr[2],
-               const float dqr[2], const float ddqr[2], const float q[2], const float dq[2],
+void imp_shape(const imp_params_t *p, imp_state_t *st, float w, const float qr[FW_NJ],
+               const float dqr[FW_NJ], const float ddqr[FW_NJ], const float q[FW_NJ], const float dq[FW_NJ],
                float dt)
 {
     int j;
     if (!st->init) {
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             st->qd[j] = qr[j];
             st->dqd[j] = dqr[j];
             st->ddqd[j] = ddqr[j];
@@ -35,7 +39,7 @@ void imp_shape(const imp_params_t *p, imp_state_t *st, float w, const float qr[2
         st->init = 1;
         return;
     }
-    for (j = 0; j < 2; ++j) {
+    for (j = 0; j < FW_NJ; ++j) {
         /* [GV2019] eq. 7 (interpretation): dq_d = w (dq_r + k_r (q_r - q_d)) [+ (1 - w) k_y (q - q_d)] */
         float v = w * (dqr[j] + p->k_r * (qr[j] - st->qd[j]));
         float a = w * (ddqr[j] + p->k_r * (dqr[j] - st->dqd[j]));

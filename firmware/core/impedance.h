@@ -15,6 +15,8 @@
 #ifndef IMPEDANCE_H
 #define IMPEDANCE_H
 
+#include "fw_config.h" /* FW_NJ */
+
 typedef struct {
     float r;    /* N.m, radius of the robot-in-charge region */
     float b;
@@ -26,17 +28,17 @@ typedef struct {
 } imp_params_t;
 
 typedef struct {
-    float qd[2];
-    float dqd[2];
-    float ddqd[2];
+    float qd[FW_NJ];
+    float dqd[FW_NJ];
+    float ddqd[FW_NJ];
     int init;
 } imp_state_t;
 
-float imp_weight(const imp_params_t *p, const float f_hat[2]);
+float imp_weight(const imp_params_t *p, const float f_hat[FW_NJ]);
 void imp_reset(imp_state_t *st);
 /* One step: r* the planned therapy trajectory, q/dq the measured state. */
-void imp_shape(const imp_params_t *p, imp_state_t *st, float w, const float qr[2],
-               const float dqr[2], const float ddqr[2], const float q[2], const float dq[2],
+void imp_shape(const imp_params_t *p, imp_state_t *st, float w, const float qr[FW_NJ],
+               const float dqr[FW_NJ], const float ddqr[FW_NJ], const float q[FW_NJ], const float dq[FW_NJ],
                float dt);
 
 #endif /* IMPEDANCE_H */

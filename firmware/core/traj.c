@@ -11,14 +11,16 @@ void traj_init(traj_t *tr)
     tr->shape = 0;
 }
 
-int traj_set_waypoint(traj_t *tr, uint8_t index, float t, float q1, float q2)
+int traj_set_waypoint(traj_t *tr, uint8_t index, float t, const float q[FW_NJ])
 {
+    int j;
     if (index >= FW_MAX_WAYPOINTS) {
         return -1;
     }
     tr->wp[index].t = t;
-    tr->wp[index].q[0] = q1;
-    tr->wp[index].q[1] = q2;
+    for (j = 0; j < FW_NJ; ++j) {
+        tr->wp[index].q[j] = q[j];
+    }
     return 0;
 }
 
@@ -41,7 +43,7 @@ void traj_eval(const traj_t *tr, float t, traj_sample_t *out)
     uint8_t k = 0u;
     int j;
     if (tr->n == 0u) {
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             out->q[j] = 0.0f;
             out->dq[j] = 0.0f;
             out->ddq[j] = 0.0f;
@@ -50,7 +52,7 @@ void traj_eval(const traj_t *tr, float t, traj_sample_t *out)
     }
     if (t <= tr->wp[0].t || tr->n == 1u) {
         k = (t <= tr->wp[0].t) ? 0u : (uint8_t)(tr->n - 1u);
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             out->q[j] = tr->wp[k].q[j];
             out->dq[j] = 0.0f;
             out->ddq[j] = 0.0f;
@@ -61,7 +63,7 @@ void traj_eval(const traj_t *tr, float t, traj_sample_t *out)
         ++k;
     }
     if (k + 1u >= tr->n) {
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             out->q[j] = tr->wp[tr->n - 1u].q[j];
             out->dq[j] = 0.0f;
             out->ddq[j] = 0.0f;
@@ -73,7 +75,7 @@ void traj_eval(const traj_t *tr, float t, traj_sample_t *out)
         const float u = (t - tr->wp[k].t) / T;
         const float pi = 3.14159265358979f;
         const float c = cosf(pi * u), sn = sinf(pi * u);
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             const float dz = tr->wp[k + 1u].q[j] - tr->wp[k].q[j];
             out->q[j] = tr->wp[k].q[j] + dz * 0.5f * (1.0f - c);
             out->dq[j] = dz * 0.5f * pi * sn / T;
@@ -92,7 +94,7 @@ void traj_eval(const traj_t *tr, float t, traj_sample_t *out)
         const float s = sigmoid(a * (u - 0.5f));
         const float ds = s * (1.0f - s);              /* sig' */
         const float dds = ds * (1.0f - 2.0f * s);     /* sig'' */
-        for (j = 0; j < 2; ++j) {
+        for (j = 0; j < FW_NJ; ++j) {
             const float dz = tr->wp[k + 1u].q[j] - tr->wp[k].q[j];
             out->q[j] = tr->wp[k].q[j] + dz * (s - lo) / span;
             out->dq[j] = dz * ds * a / (span * T);

@@ -14,7 +14,7 @@
 
 typedef struct {
     float t;     /* s from the start of the therapy */
-    float q[2];  /* rad */
+    float q[FW_NJ];  /* rad */
 } traj_waypoint_t;
 
 typedef struct {
@@ -25,14 +25,14 @@ typedef struct {
 } traj_t;
 
 typedef struct {
-    float q[2];   /* rad */
-    float dq[2];  /* rad/s */
-    float ddq[2]; /* rad/s^2 */
+    float q[FW_NJ];   /* rad */
+    float dq[FW_NJ];  /* rad/s */
+    float ddq[FW_NJ]; /* rad/s^2 */
 } traj_sample_t;
 
 void traj_init(traj_t *tr);
 /* Returns 0, or -1 if index is out of range. */
-int traj_set_waypoint(traj_t *tr, uint8_t index, float t, float q1, float q2);
+int traj_set_waypoint(traj_t *tr, uint8_t index, float t, const float q[FW_NJ]);
 /* Waypoint times must be strictly increasing: returns 0 or -1. */
 int traj_validate(const traj_t *tr, uint8_t n);
 void traj_eval(const traj_t *tr, float t, traj_sample_t *out);

@@ -143,7 +143,7 @@ static void on_frame_error(void *ctx)
     fw_on_bad_frame(&h->fw);
 }
 
-static void on_event(void *ctx, fw_event_t ev, uint32_t tick, uint16_t faults)
+static void on_event(void *ctx, fw_event_t ev, uint32_t tick, fw_faults_t faults)
 {
     const host_t *h = (const host_t *)ctx;
     static const char *const names[] = {"hello", "config accepted", "config rejected",

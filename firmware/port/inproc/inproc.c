@@ -29,7 +29,7 @@
 typedef struct {
     uint8_t ev;
     uint32_t tick;
-    uint16_t faults;
+    uint32_t faults; /* fw_faults_t, whatever its width (the joint count sets it) */
 } inproc_event_t;
 
 typedef struct {
@@ -48,7 +48,7 @@ typedef struct {
 size_t inproc_sizeof(void);
 void inproc_init(inproc_t *h);
 size_t inproc_io(inproc_t *h, const uint8_t *in, size_t n, uint32_t now_us, uint8_t *out, size_t cap);
-uint32_t inproc_events(const inproc_t *h, uint32_t since, uint8_t *ev, uint32_t *tick, uint16_t *faults,
+uint32_t inproc_events(const inproc_t *h, uint32_t since, uint8_t *ev, uint32_t *tick, uint32_t *faults,
                        uint32_t cap);
 uint32_t inproc_dropped(const inproc_t *h);
 
@@ -75,7 +75,7 @@ static void on_frame_error(void *ctx)
     fw_on_bad_frame(&h->fw);
 }
 
-static void on_event(void *ctx, fw_event_t ev, uint32_t tick, uint16_t faults)
+static void on_event(void *ctx, fw_event_t ev, uint32_t tick, fw_faults_t faults)
 {
     inproc_t *h = (inproc_t *)ctx;
     inproc_event_t *e = &h->events[h->n_events % INPROC_EVENTS];
@@ -116,7 +116,7 @@ size_t inproc_io(inproc_t *h, const uint8_t *in, size_t n, uint32_t now_us, uint
 }
 
 /* Copies the events numbered since..n_events-1 still in the ring; returns n_events. */
-uint32_t inproc_events(const inproc_t *h, uint32_t since, uint8_t *ev, uint32_t *tick, uint16_t *faults,
+uint32_t inproc_events(const inproc_t *h, uint32_t since, uint8_t *ev, uint32_t *tick, uint32_t *faults,
                        uint32_t cap)
 {
     uint32_t first = h->n_events > INPROC_EVENTS ? h->n_events - INPROC_EVENTS : 0u;

@@ -98,7 +98,7 @@ static void report(const port_t *p)
     console_puts("\n");
 }
 
-static void on_event(void *ctx, fw_event_t ev, uint32_t tick, uint16_t faults)
+static void on_event(void *ctx, fw_event_t ev, uint32_t tick, fw_faults_t faults)
 {
     const port_t *p = (const port_t *)ctx;
     static const char *const names[] = {"hello", "config accepted", "config rejected",
