@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from firmware_link import load_catalogue
+from firmware_link.devicecat import JOINT_PARAMS
 from firmware_link.links import PtyLink
 from rig.conform.session import Session
 from rig.processes import FirmwareProcess
@@ -77,6 +78,16 @@ def firmware_defaults() -> dict[str, float]:
     case = r"case PROTO_MSGS_PARAM_PARAM_ID_(\w+)_CHOICE:\s*(?:fw->|p->)([\w.\[\]]+) ="
     for name, lhs in re.findall(case, src):
         out[name.upper()] = values[lhs]
+    # a global parameter that sets every joint: its loop's first element
+    loop = (r"case PROTO_MSGS_PARAM_PARAM_ID_(\w+)_CHOICE:\s*for \(j = 0; j < FW_NJ; \+\+j\) \{\s*"
+            r"p->([\w.]+)\[j\] =")
+    for name, lhs in re.findall(loop, src):
+        out[name.upper()] = values[f"{lhs}[0]"]
+    # the per-joint parameters: the generated id table's kind, each joint of the orthosis
+    kinds = dict(re.findall(r"case FW_JP_(\w+): p->([\w.]+\[j\][\w.]*) =", src))
+    for jp in JOINT_PARAMS:
+        for j in (1, 2):
+            out[jp.name(j)] = values[kinds[jp.kind].replace("[j]", f"[{j - 1}]")]
     return out
 
 
