@@ -1,9 +1,10 @@
 """The wire between the rig and the firmware: message catalogue, framing, links.
 
-Everything that crosses the wire is defined once, in ``catalogue.dbc``.
+Everything that crosses the wire is defined once, in ``catalogue.dbc`` (the orthosis's 2 joints),
+generated with the catalogue of any joint count by ``firmware_link.devicecat``.
 """
 
-from firmware_link.catalogue import Catalogue, MessageCodec, load_catalogue
+from firmware_link.catalogue import Catalogue, MessageCodec, catalogue_for_joints, load_catalogue
 from firmware_link.errors import (
     BandwidthError,
     FramingError,
@@ -27,6 +28,7 @@ __all__ = [
     "LinkTimeoutError",
     "LinkUrlError",
     "MessageCodec",
+    "catalogue_for_joints",
     "encode_frame",
     "load_catalogue",
     "open_link",

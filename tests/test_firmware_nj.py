@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import ctypes
 import re
+from pathlib import Path
 
 import pytest
 
 from firmware_link.catalogue import catalogue_for_joints
+from firmware_link.codegen import make_tree
 from firmware_link.devicecat import JOINT_PARAMS, fault_names
 from firmware_link.framing import encode_frame
 from tests.fwcore import CORE_DIR, Firmware, build_nj, nj_core
@@ -90,8 +92,9 @@ def test_the_3_joint_core_takes_joint_3s_parameters_and_refuses_a_4th_joints() -
     assert "KP4" not in core.cat.choices("PARAM", "param_id")
     core.send("HELLO", {"protocol_version": 2, "tick_rate_hz": 1000, "pacing": 0})
     core.fw.feed(encode_frame(core.cat["PARAM"].frame_id, core.cat["PARAM"].encode(3 * 256, 1.0)))
-    config = {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50, "bad_frame_limit": 10,
-              "n_waypoints": 0, "n_params": 1, "start": 1, "telemetry_level": 0}
+    config: dict[str, float] = {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50,
+                                "bad_frame_limit": 10, "n_waypoints": 0, "n_params": 1, "start": 1,
+                                "telemetry_level": 0}
     ((name, refused),) = core.send("CONFIG", config)
     assert name == "CONFIG_ACK" and refused["result"] == 5 and refused["bad_param_id"] == 768
 
@@ -130,3 +133,25 @@ def test_the_3_joint_core_reports_each_joints_diag_pin() -> None:
     core.fw.feed(encode_frame(codec.frame_id, codec.encode(0, 0b100, 2048, 2048, 2048, 2048, 2048, 2048)))
     cmd = core.cat.decode_physical(core.fw.sent[-1][0], core.fw.sent[-1][1])
     assert cmd["state"] == 2 and cmd["faults"] == 1 << fault_names(3).index("DIAG3")
+
+
+def test_the_generated_tree_is_rewritten_only_where_it_changed(tmp_path: Path) -> None:
+    tree = tmp_path / "nj1"
+    first = make_tree(1, tree)
+    assert (tree / "core" / "fw.c").is_file()
+    assert "#define FW_NJ 1\n" in (tree / "core/gen/fw_joints.h").read_text()
+    assert len(first) > 40
+    stale = tree / "core" / "old.c"
+    stale.write_text("/* deleted from the repository */\n")
+    assert make_tree(1, tree) == []  # nothing changed: nothing written, the build stays incremental
+    assert not stale.exists()  # a file the repository no longer has is pruned
+    changed = {p.relative_to(tree).as_posix() for p in make_tree(4, tree)}
+    assert changed == {f"core/gen/{f}" for f in ("proto_msgs.h", "proto_msgs.c", "fw_joints.h", "fw_glue.h",
+                                                 "fw_glue.c")}
+
+
+def test_the_tree_refuses_a_folder_it_did_not_make(tmp_path: Path) -> None:
+    (tmp_path / "mine.txt").write_text("keep me\n")
+    with pytest.raises(ValueError, match="not made by --tree"):
+        make_tree(3, tmp_path)
+    assert (tmp_path / "mine.txt").read_text() == "keep me\n"
