@@ -155,3 +155,31 @@ def test_the_tree_refuses_a_folder_it_did_not_make(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not made by --tree"):
         make_tree(3, tmp_path)
     assert (tmp_path / "mine.txt").read_text() == "keep me\n"
+
+
+def test_the_3_joint_asan_binary_runs_the_handshake_and_sr1_on_joint_3() -> None:
+    """The native host binary of 3 joints, under ASan/UBSan (any report aborts it), over a pty."""
+    from firmware_link.links import PtyLink
+    from rig.conform.session import Session
+    from rig.processes import FirmwareProcess
+
+    binary = build_nj(3, "host-asan") / "orthosis"
+    cat = catalogue_for_joints(3)
+    link = PtyLink(cat)
+    proc = FirmwareProcess([str(binary), "--device", link.slave_path])
+    try:
+        s = Session(link, cat, alive=proc.alive)
+        ack = s.configure({"KP3": 6.0}, waypoints=(), base=False)
+        assert ack is not None and ack["result"] == 0
+        mid = (2048, 2048, 2048)
+        for k in range(5):
+            cmd = s.exchange(s.frame("SENSOR", k, 0, 2048, 2048, 2148, *mid)).command
+            assert cmd is not None and cmd["state"] == 1
+        assert cmd["duty3"] < -0.05 and cmd["duty1"] == 0 and cmd["enable3"] == 1
+        for k in range(5, 8):
+            cmd = s.exchange(s.frame("SENSOR", k, 0, 2048, 2048, 0, *mid)).command
+        assert cmd is not None and cmd["state"] == 2 and cmd["faults"] == 1 << fault_names(3).index("POT3")
+        assert proc.alive()
+    finally:
+        proc.stop()
+        link.close()
