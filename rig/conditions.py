@@ -24,51 +24,132 @@ OPS: dict[str, Callable[[Any, Any], Any]] = {
 }
 STATES = {"IDLE": 0, "RUN": 1, "SAFE": 2}
 
-#: signal -> (log field, column or None, scale to the signal's unit, unit, kind)
-SIGNALS: dict[str, tuple[str, int | None, float, str]] = {
-    "t": ("t", None, 1.0, "s"),
-    "q1": ("q", 0, math.degrees(1.0), "deg"), "q2": ("q", 1, math.degrees(1.0), "deg"),
-    "dq1": ("dq", 0, math.degrees(1.0), "deg/s"), "dq2": ("dq", 1, math.degrees(1.0), "deg/s"),
-    "e1": ("e", 0, math.degrees(1.0), "deg"), "e2": ("e", 1, math.degrees(1.0), "deg"),
-    "tau_ext1": ("tau_ext", 0, 1.0, "N.m"), "tau_ext2": ("tau_ext", 1, 1.0, "N.m"),
-    "tau_motor1": ("tau_motor", 0, 1.0, "N.m"), "tau_motor2": ("tau_motor", 1, 1.0, "N.m"),
-    "current1": ("current", 0, 1.0, "A"), "current2": ("current", 1, 1.0, "A"),
-    "duty1": ("duty", 0, 1.0, ""), "duty2": ("duty", 1, 1.0, ""),
-    "f_hat1": ("f_hat", 0, 1.0, "N.m"), "f_hat2": ("f_hat", 1, 1.0, "N.m"),
-    "w": ("w", None, 1.0, ""),
-    "fw_state": ("fw_state", None, 1.0, "state"),
-    "fw_faults": ("fw_faults", None, 1.0, ""),
+_DEG = math.degrees(1.0)
+#: every signal, in the order the listings give them: (name or per-joint stem, log field, scale to the
+#: signal's unit, unit, what). ``joint``: signal ``STEMj`` is column j-1 of the field for j = 1..N;
+#: ``adc_cur``: column N+j-1 of ``adc`` (the record holds pot1..potN, cur1..curN); an integer: that
+#: column of the field; None: a scalar field. ``e`` derives from q - q_ref.
+_TABLE: list[tuple[str, str, float, str, str | int | None]] = [
+    ("t", "t", 1.0, "s", None),
+    ("q", "q", _DEG, "deg", "joint"), ("dq", "dq", _DEG, "deg/s", "joint"), ("e", "e", _DEG, "deg", "joint"),
+    ("tau_ext", "tau_ext", 1.0, "N.m", "joint"), ("tau_motor", "tau_motor", 1.0, "N.m", "joint"),
+    ("current", "current", 1.0, "A", "joint"), ("duty", "duty", 1.0, "", "joint"),
+    ("f_hat", "f_hat", 1.0, "N.m", "joint"),
+    ("w", "w", 1.0, "", None),
+    ("fw_state", "fw_state", 1.0, "state", None),
+    ("fw_faults", "fw_faults", 1.0, "", None),
     # every other logged field, so that a HIL test can name any of them (docs/hil-api.md)
-    "q_ref1": ("q_ref", 0, math.degrees(1.0), "deg"), "q_ref2": ("q_ref", 1, math.degrees(1.0), "deg"),
-    "q_d1": ("q_d", 0, math.degrees(1.0), "deg"), "q_d2": ("q_d", 1, math.degrees(1.0), "deg"),
-    "tau_friction1": ("tau_friction", 0, 1.0, "N.m"), "tau_friction2": ("tau_friction", 1, 1.0, "N.m"),
-    "tau_cmd1": ("tau_cmd", 0, 1.0, "N.m"), "tau_cmd2": ("tau_cmd", 1, 1.0, "N.m"),
-    "est_tau1": ("est_tau", 0, 1.0, "N.m"), "est_tau2": ("est_tau", 1, 1.0, "N.m"),
-    "est_sigma1": ("est_sigma", 0, 1.0, "N.m"), "est_sigma2": ("est_sigma", 1, 1.0, "N.m"),
-    "voltage1": ("voltage", 0, 1.0, "V"), "voltage2": ("voltage", 1, 1.0, "V"),
-    "enable1": ("enable", 0, 1.0, ""), "enable2": ("enable", 1, 1.0, ""),
-    "s1": ("s", 0, 1.0, ""), "s2": ("s", 1, 1.0, ""),
-    "k_a1": ("k_a", 0, 1.0, ""), "k_a2": ("k_a", 1, 1.0, ""),
-    "k_b1": ("k_b", 0, 1.0, ""), "k_b2": ("k_b", 1, 1.0, ""),
-    "ee_x": ("ee", 0, 1.0, "m"), "ee_y": ("ee", 1, 1.0, "m"), "ee_z": ("ee", 2, 1.0, "m"),
-    "adc_pot1": ("adc", 0, 1.0, ""), "adc_pot2": ("adc", 1, 1.0, ""),
-    "adc_cur1": ("adc", 2, 1.0, ""), "adc_cur2": ("adc", 3, 1.0, ""),
-    "diag": ("diag", None, 1.0, ""), "sensor_sent": ("sensor_sent", None, 1.0, ""),
-    "tick": ("tick", None, 1.0, ""), "cmd_tick": ("cmd_tick", None, 1.0, ""),
-    "fw_bad_frames": ("fw_bad_frames", None, 1.0, ""),
-    "link_tx_frames": ("link_tx_frames", None, 1.0, ""), "link_rx_frames": ("link_rx_frames", None, 1.0, ""),
-    "link_bad_frames": ("link_bad_frames", None, 1.0, ""), "link_drops": ("link_drops", None, 1.0, ""),
-}
+    ("q_ref", "q_ref", _DEG, "deg", "joint"), ("q_d", "q_d", _DEG, "deg", "joint"),
+    ("tau_friction", "tau_friction", 1.0, "N.m", "joint"), ("tau_cmd", "tau_cmd", 1.0, "N.m", "joint"),
+    ("est_tau", "est_tau", 1.0, "N.m", "joint"), ("est_sigma", "est_sigma", 1.0, "N.m", "joint"),
+    ("voltage", "voltage", 1.0, "V", "joint"), ("enable", "enable", 1.0, "", "joint"),
+    ("s", "s", 1.0, "", "joint"), ("k_a", "k_a", 1.0, "", "joint"), ("k_b", "k_b", 1.0, "", "joint"),
+    ("ee_x", "ee", 1.0, "m", 0), ("ee_y", "ee", 1.0, "m", 1), ("ee_z", "ee", 1.0, "m", 2),
+    ("adc_pot", "adc", 1.0, "", "joint"), ("adc_cur", "adc", 1.0, "", "adc_cur"),
+    ("diag", "diag", 1.0, "", None), ("sensor_sent", "sensor_sent", 1.0, "", None),
+    ("tick", "tick", 1.0, "", None), ("cmd_tick", "cmd_tick", 1.0, "", None),
+    ("fw_bad_frames", "fw_bad_frames", 1.0, "", None),
+    ("link_tx_frames", "link_tx_frames", 1.0, "", None), ("link_rx_frames", "link_rx_frames", 1.0, "", None),
+    ("link_bad_frames", "link_bad_frames", 1.0, "", None), ("link_drops", "link_drops", 1.0, "", None),
+]
+#: the per-joint stems: signal STEMj for joint j (q1 .. qN)
+JOINT_STEMS = tuple(row[0] for row in _TABLE if row[4] in ("joint", "adc_cur"))
+_JOINT_NAME = re.compile(r"([a-z_]*[a-z_])([0-9]+)")
+Spec = tuple[str, int | None, float, str]
+_SIGNALS: dict[int, dict[str, Spec]] = {}
+
+
+class ConditionError(ValueError):
+    pass
+
+
+def default_joints() -> int:
+    """The default device's joint count (the signals a condition may name when no device is given)."""
+    from rig.recorder import DEFAULT_LAYOUT
+
+    return int(DEFAULT_LAYOUT.n_joints or 1)
+
+
+def signals(n_joints: int | None = None) -> dict[str, Spec]:
+    """Every signal of a device with ``n_joints`` joints (default: the default device's), in listing
+    order: name -> (log field, column or None, scale to the signal's unit, unit)."""
+    n = default_joints() if n_joints is None else n_joints
+    if n not in _SIGNALS:
+        out: dict[str, Spec] = {}
+        for name, fld, scale, unit, col in _TABLE:
+            if col == "joint":
+                out.update({f"{name}{j + 1}": (fld, j, scale, unit) for j in range(n)})
+            elif col == "adc_cur":
+                out.update({f"{name}{j + 1}": (fld, n + j, scale, unit) for j in range(n)})
+            else:
+                out[name] = (fld, col, scale, unit)
+        _SIGNALS[n] = out
+    return _SIGNALS[n]
+
+
+def joint_range(stem: str, n_joints: int) -> str:
+    """``q1, q2`` (up to three joints) or ``q1..q7``: a per-joint signal's names on a device."""
+    if n_joints <= 3:
+        return ", ".join(f"{stem}{j + 1}" for j in range(n_joints))
+    return f"{stem}1..{stem}{n_joints}"
+
+
+def signal_list(n_joints: int | None = None) -> str:
+    """Every signal's name for a device, comma-separated (per-joint ones as ``q1..q7`` past three)."""
+    n = default_joints() if n_joints is None else n_joints
+    return ", ".join(joint_range(name, n) if col in ("joint", "adc_cur") else name
+                     for name, _, _, _, col in _TABLE)
+
+
+def signal_spec(name: str, n_joints: int | None = None) -> Spec:
+    """(log field, column or None, scale, unit) of a signal of a device with ``n_joints`` joints;
+    ConditionError, one line naming the signal and the valid ones, when it has no such signal."""
+    n = default_joints() if n_joints is None else n_joints
+    table = signals(n)
+    spec = table.get(name)
+    if spec is not None:
+        return spec
+    m = _JOINT_NAME.fullmatch(name)
+    if m is not None and m.group(1) in JOINT_STEMS:
+        stem = m.group(1)
+        valid = f"1 joint: its {stem} signal is {stem}1" if n == 1 else (
+            f"{n} joints: its {stem} signals are {stem}1..{stem}{n}")
+        raise ConditionError(f"unknown signal {quoted(name)}: the device has {valid}")
+    raise ConditionError(f"unknown signal {quoted(name)}; known: {signal_list(n)}")
+
+
+def _row(name: str) -> tuple[str, str, float, str, str | int | None] | None:
+    """The table's row of a signal, whatever the device's joint count (None: no such signal)."""
+    m = _JOINT_NAME.fullmatch(name)
+    for row in _TABLE:
+        per_joint = row[4] in ("joint", "adc_cur")
+        if (not per_joint and name == row[0]) or (per_joint and m is not None and m.group(1) == row[0]
+                                                   and int(m.group(2)) >= 1):
+            return row
+    return None
+
+
+def signal_field(name: str) -> str | None:
+    """The log field a signal reads, whatever the device's joint count (None: no signal)."""
+    row = _row(name)
+    return None if row is None else row[1]
+
+
+def signal_unit(name: str) -> str:
+    """A signal's unit (deg, N.m, ...; '' without one, 'state' for fw_state), whatever the device's
+    joint count; ConditionError for a name that is no signal of any device."""
+    row = _row(name)
+    if row is None:
+        raise ConditionError(f"unknown signal {quoted(name)}; known: {signal_list()}")
+    return row[3]
+
+
 UNITS = {"deg": ("deg", 1.0), "rad": ("deg", math.degrees(1.0)), "s": ("s", 1.0), "ms": ("s", 1e-3),
          "N.m": ("N.m", 1.0), "mN.m": ("N.m", 1e-3), "A": ("A", 1.0), "mA": ("A", 1e-3),
          "deg/s": ("deg/s", 1.0), "V": ("V", 1.0), "m": ("m", 1.0), "mm": ("m", 1e-3)}
 
 _RE = re.compile(r"^\s*(\|?)\s*([a-z_0-9]+)\s*(\|?)\s*(<=|>=|==|!=|<|>)\s*"
                  r"([-+0-9.eE]+|[A-Z]+)\s*([A-Za-z./]*)\s*$")
-
-
-class ConditionError(ValueError):
-    pass
 
 
 def quoted(v: str) -> str:
@@ -97,7 +178,11 @@ class Condition:
 
 
 def signal_array(ticks: np.ndarray, name: str) -> np.ndarray:
-    field, col, scale, _ = SIGNALS[name]
+    """A signal over a run's ticks, in its unit; the record's joint count decides which signals it
+    has (ConditionError, one line, for q3 on a 2-joint record)."""
+    from rig.recorder import ticks_joints
+
+    field, col, scale, _ = signal_spec(name, ticks_joints(ticks))
     if field == "e":
         arr = ticks["q"][:, col] - ticks["q_ref"][:, col]
     else:
@@ -106,7 +191,9 @@ def signal_array(ticks: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
-def parse_condition(text: str) -> Condition:
+def parse_condition(text: str, n_joints: int | None = None) -> Condition:
+    """A condition over the signals of a device with ``n_joints`` joints (default: the default
+    device's); ConditionError names what does not fit."""
     m = _RE.match(text)
     if not m:
         raise ConditionError(f"condition {quoted(text)}: expected SIGNAL OP VALUE, e.g. '|q1| > 10deg' or "
@@ -114,10 +201,10 @@ def parse_condition(text: str) -> Condition:
     bar1, name, bar2, op, raw, unit = m.groups()
     if bar1 != bar2:
         raise ConditionError(f"condition {quoted(text)}: unbalanced |…|")
-    if name not in SIGNALS:
-        raise ConditionError(f"condition {quoted(text)}: unknown signal {quoted(name)}; "
-                             f"known: {', '.join(SIGNALS)}")
-    own = SIGNALS[name][3]
+    try:
+        own = signal_spec(name, n_joints)[3]
+    except ConditionError as err:
+        raise ConditionError(f"condition {quoted(text)}: {err}") from None
     if raw.isalpha():
         if own != "state" or raw not in STATES:
             raise ConditionError(f"condition {quoted(text)}: {quoted(raw)} is a firmware state "
@@ -168,10 +255,11 @@ def unreported(controller: str, signal: str) -> str | None:
     column's default and a check on it would pass without looking."""
     from rig.presets import TELEMETRY_LEVEL
 
-    if signal not in SIGNALS or controller not in TELEMETRY_LEVEL:
+    field = signal_field(signal)
+    if field is None or controller not in TELEMETRY_LEVEL:
         return None
     level = TELEMETRY_LEVEL[controller]
-    message = _unsent_fields(level).get(SIGNALS[signal][0])
+    message = _unsent_fields(level).get(field)
     if message is None:
         return None
     sent_by = ", ".join(c for c, lv in TELEMETRY_LEVEL.items() if lv > level)

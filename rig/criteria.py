@@ -23,14 +23,16 @@ from typing import Any
 
 import numpy as np
 
+from rig.recorder import ticks_joints
+
 from rig.conditions import (
-    SIGNALS,
     Condition,
     ConditionError,
     parse_condition,
     parse_duration,
     quoted,
     signal_array,
+    signal_spec,
 )
 
 
@@ -73,7 +75,7 @@ class StatCriterion:
             value = float(np.sqrt(np.mean(x**2)))
         ok = (self.below is None or value < self.below) and (self.above is None or value > self.above)
         return {"name": self.name, "value": value, "below": self.below, "above": self.above, "passed": ok,
-                "unit": SIGNALS[self.signal][3]}
+                "unit": signal_spec(self.signal, ticks_joints(ticks))[3]}
 
 
 @dataclass(frozen=True)
@@ -123,8 +125,9 @@ def _window(text: str) -> tuple[float, float | None]:
     return lo, hi
 
 
-def parse_criterion(table: dict[str, Any], index: int, n_faults: int) -> Criterion:
-    """Build a criterion from its scenario table; CriterionError names the key."""
+def parse_criterion(table: dict[str, Any], index: int, n_faults: int, n_joints: int | None = None) -> Criterion:
+    """Build a criterion from its scenario table, over the signals of a device with ``n_joints``
+    joints (default: the default device's); CriterionError names the key."""
     name = table.get("name", f"criterion {index}")
     if not isinstance(name, str):
         raise CriterionError(f".name: expected a string, got {_short(name)}")
@@ -137,7 +140,7 @@ def parse_criterion(table: dict[str, Any], index: int, n_faults: int) -> Criteri
             if len(stats) > 1:
                 raise CriterionError(f"takes one of max, min, rms, got {', '.join(stats)}")
             raw = table[stats[0]]
-            absolute, sig = _stat_signal(stats[0], raw)
+            absolute, sig = _stat_signal(stats[0], raw, n_joints)
             below, above = table.get("below"), table.get("above")
             if below is None and above is None:
                 raise CriterionError("needs below = NUMBER and/or above = NUMBER")
@@ -165,8 +168,8 @@ def parse_criterion(table: dict[str, Any], index: int, n_faults: int) -> Criteri
                     raise CriterionError(f"after: there is no fault {idx} (the scenario has {n_faults})")
                 after: Condition | int = idx
             else:
-                after = parse_condition(after_text)
-            return ReactionCriterion(name, after, parse_condition(str(table["expect"])),
+                after = parse_condition(after_text, n_joints)
+            return ReactionCriterion(name, after, parse_condition(str(table["expect"]), n_joints),
                                      parse_duration(str(table["within"]), "within"))
     except ConditionError as err:
         raise CriterionError(str(err)) from None
@@ -199,7 +202,7 @@ def _check_types(table: dict[str, Any]) -> None:
                              + (" (or a number of seconds)" if number_ok else "") + f", got {_short(v)}")
 
 
-def _stat_signal(stat: str, raw: str) -> tuple[bool, str]:
+def _stat_signal(stat: str, raw: str, n_joints: int | None = None) -> tuple[bool, str]:
     """(absolute, signal) of ``max = "|x|"``: the condition grammar's rule for the bars."""
     m = _STAT_RE.fullmatch(raw)
     if not m:
@@ -208,8 +211,10 @@ def _stat_signal(stat: str, raw: str) -> tuple[bool, str]:
     if bar1 != bar2:
         raise CriterionError(f"{stat} {quoted(raw)}: unbalanced |…|; write |{sig}| for its magnitude "
                              f"or {sig}")
-    if sig not in SIGNALS:
-        raise CriterionError(f"{stat}: unknown signal {quoted(sig)}; known: {', '.join(SIGNALS)}")
+    try:
+        signal_spec(sig, n_joints)
+    except ConditionError as err:
+        raise CriterionError(f"{stat}: {err}") from None
     return bool(bar1), sig
 
 

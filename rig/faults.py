@@ -8,15 +8,19 @@ Grammar (CLI ``--fault``, scenario ``[[faults]] spec``, Python ``parse_fault``):
 A fault without a schedule is active for the whole run; with ``~ON/OFF``
 it is intermittent (on for ON, off for OFF, from START). In a scenario a
 fault may instead start ``when`` a condition first holds (rig/conditions.py) on
-one of the signals the loop supplies live (WHEN_SIGNALS).
+one of the signals the loop supplies live (:func:`when_signals`: q{j}, dq{j}, tau_ext{j},
+current{j}, fw_state, w).
 
-- signal, the ADC counts sent to the firmware (pot1 pot2 cur1 cur2): open,
+The targets are named from the device (:func:`targets`): a per-joint target is STEM{j} for
+joint j = 1..N of the device's N joints (pot3 exists on a 3-joint device, not on the orthosis).
+
+- signal, the ADC counts sent to the firmware (pot1..potN, cur1..curN): open,
   short_gnd, short_supply, stuck, offset (counts), gain (x), drift (counts/s),
   noise (counts rms), intermittent (dropout probability per tick),
   lost_resolution (bits);
-- actuator, in virtual_device: bridge1/2 fault (output off, DIAG asserted);
-  motor1/2 open (winding open), torque_loss (fraction lost); supply sag (volts);
-- mechanics, in sim: joint1/2 friction (x Coulomb), backlash (deg), locked;
+- actuator, in virtual_device: bridge{j} fault (output off, DIAG asserted);
+  motor{j} open (winding open), torque_loss (fraction lost); supply sag (volts);
+- mechanics, in sim: joint{j} friction (x Coulomb), backlash (deg), locked;
 - link, on the wire: drop (p), burst, corrupt (p), delay (ticks), jitter
   (ticks), duplicate (p), reorder (p), disconnect, babble (garbage frames/tick);
 - firmware, the process: stall.
@@ -32,11 +36,12 @@ import re
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-from rig.conditions import Condition, ConditionError, parse_duration
+from rig.conditions import Condition, ConditionError, default_joints, joint_range, parse_duration
 
 ADC_FULL = 4095
 
@@ -65,15 +70,70 @@ KINDS: dict[str, dict[str, _V]] = {
 }
 #: units the fault applies whole (ADC counts, bits, ticks, frames): 1.5 would run as 1 without a word
 WHOLE_UNITS = ("counts", "bits", "ticks", "frames/tick")
-TARGETS: dict[str, tuple[str, int]] = {
-    "pot1": ("signal", 0), "pot2": ("signal", 1), "cur1": ("signal", 2), "cur2": ("signal", 3),
-    "bridge1": ("bridge", 0), "bridge2": ("bridge", 1), "motor1": ("motor", 0), "motor2": ("motor", 1),
-    "supply": ("supply", 0), "joint1": ("joint", 0), "joint2": ("joint", 1), "link": ("link", 0),
-    "firmware": ("firmware", 0),
-}
-#: the signals a ``when`` condition may name: those the lockstep loop supplies at each tick's start
-#: (rig/lockstep.py, ``live``; tests/test_faults.py ties the two together)
-WHEN_SIGNALS = ("q1", "q2", "dq1", "dq2", "tau_ext1", "tau_ext2", "current1", "current2", "fw_state", "w")
+#: every target, in listing order: (name or per-joint stem, layer, per joint?). A per-joint target
+#: STEMj acts on joint j; pot j is ADC channel j-1 and cur j channel N+j-1 (SENSOR's order)
+_TARGETS: tuple[tuple[str, str, bool], ...] = (
+    ("pot", "signal", True), ("cur", "signal", True), ("bridge", "bridge", True), ("motor", "motor", True),
+    ("supply", "supply", False), ("joint", "joint", True), ("link", "link", False),
+    ("firmware", "firmware", False),
+)
+_LAYER = {name: layer for name, layer, _ in _TARGETS}
+_PER_JOINT = {name for name, _, per_joint in _TARGETS if per_joint}
+_JOINT_TARGET = re.compile(r"([a-z]+)([0-9]+)")
+#: the signals a ``when`` condition may name, per joint and of the device: those the lockstep loop
+#: supplies at each tick's start (rig/tickpath.py, ``live``; tests/test_faults.py ties the two together)
+WHEN_JOINT_STEMS = ("q", "dq", "tau_ext", "current")
+WHEN_DEVICE_SIGNALS = ("fw_state", "w")
+
+
+def targets(n_joints: int | None = None) -> dict[str, tuple[str, int]]:
+    """Every fault target of a device with ``n_joints`` joints (default: the default device's), in
+    listing order: name -> (layer, joint index 0..N-1; 0 for a target of the whole device)."""
+    n = default_joints() if n_joints is None else n_joints
+    out: dict[str, tuple[str, int]] = {}
+    for stem, layer, per_joint in _TARGETS:
+        if per_joint:
+            out.update({f"{stem}{j + 1}": (layer, j) for j in range(n)})
+        else:
+            out[stem] = (layer, 0)
+    return out
+
+
+def target_list(n_joints: int | None = None) -> str:
+    """The targets' names, comma-separated (per-joint ones as ``pot1..pot7`` past three joints)."""
+    n = default_joints() if n_joints is None else n_joints
+    return ", ".join(joint_range(stem, n) if per_joint else stem for stem, _, per_joint in _TARGETS)
+
+
+def when_signals(n_joints: int | None = None) -> tuple[str, ...]:
+    """The signals a ``when`` condition may name on a device with ``n_joints`` joints."""
+    n = default_joints() if n_joints is None else n_joints
+    return tuple(f"{stem}{j + 1}" for stem in WHEN_JOINT_STEMS for j in range(n)) + WHEN_DEVICE_SIGNALS
+
+
+def _when_list(n_joints: int) -> str:
+    return ", ".join([joint_range(stem, n_joints) for stem in WHEN_JOINT_STEMS] + list(WHEN_DEVICE_SIGNALS))
+
+
+def check_target(target: str, n_joints: int | None = None) -> str | None:
+    """Why ``target`` is no fault target of a device with ``n_joints`` joints (one line naming
+    the valid targets), or None when it is one."""
+    n = default_joints() if n_joints is None else n_joints
+    if target in _LAYER and target not in _PER_JOINT:
+        return None
+    m = _JOINT_TARGET.fullmatch(target)
+    if m is not None and m.group(1) in _PER_JOINT:
+        if 1 <= int(m.group(2)) <= n and not m.group(2).startswith("0"):
+            return None
+        joints = "1 joint" if n == 1 else f"{n} joints"
+        return f"unknown target {target!r}: the device has {joints}; its targets are {target_list(n)}"
+    return f"unknown target {target!r}; known: {target_list(n)}"
+
+
+#: the targets of the default device (listing order); a device of another joint count: targets(n)
+TARGETS = targets()
+#: the ``when`` signals of the default device; another device: when_signals(n)
+WHEN_SIGNALS = when_signals()
 GRAMMAR = "TARGET:KIND[=VALUE][@START[-STOP][~ON/OFF]], e.g. pot1:open@5s or link:drop=0.2@2s-4s"
 #: CLOCK.reason (the catalogue's value table)
 CLOCK_SUPPRESSED, CLOCK_LINK_DOWN, CLOCK_RESYNC = 1, 2, 3
@@ -114,13 +174,21 @@ class Fault:
     #: a fault that may never become active without failing the run (scenario ``optional = true``)
     optional: bool = False
 
-    @property
+    @cached_property
     def layer(self) -> str:
-        return TARGETS[self.target][0]
+        m = _JOINT_TARGET.fullmatch(self.target)
+        return _LAYER[m.group(1) if m is not None and m.group(1) in _PER_JOINT else self.target]
 
-    @property
+    @cached_property
     def index(self) -> int:
-        return TARGETS[self.target][1]
+        """The joint the fault acts on, 0-based (0 for a target of the whole device)."""
+        m = _JOINT_TARGET.fullmatch(self.target)
+        return int(m.group(2)) - 1 if m is not None and m.group(1) in _PER_JOINT else 0
+
+    def channel(self, n_joints: int) -> int:
+        """The ADC channel of a signal fault on a device with ``n_joints`` joints: pot j is j-1,
+        cur j is N+j-1 (SENSOR's adc_pot1..adc_potN, adc_cur1..adc_curN)."""
+        return self.index + (n_joints if self.target.startswith("cur") else 0)
 
 
 _SPEC = re.compile(r"^\s*([a-z0-9]+)\s*:\s*([a-z_]+)\s*(?:=\s*([-+0-9.eE]+))?\s*(?:@\s*(.+?))?\s*$")
@@ -144,17 +212,21 @@ def parse_schedule(text: str) -> Schedule:
     return Schedule(start, stop, on, off)
 
 
-def parse_fault(spec: str, when: Condition | None = None, optional: bool = False) -> Fault:
-    """Parse ``TARGET:KIND[=VALUE][@SCHEDULE]``; FaultError says what does not fit.
+def parse_fault(spec: str, when: Condition | None = None, optional: bool = False,
+                n_joints: int | None = None) -> Fault:
+    """Parse ``TARGET:KIND[=VALUE][@SCHEDULE]`` for a device with ``n_joints`` joints (default: the
+    default device's); FaultError says what does not fit.
 
     A run fails when one of its faults never became active, unless it is ``optional``."""
     m = _SPEC.match(spec)
     if not m:
         raise FaultError(f"fault {spec!r}: expected {GRAMMAR}")
     target, kind, raw, sched = m.groups()
-    if target not in TARGETS:
-        raise FaultError(f"fault {spec!r}: unknown target {target!r}; known: {', '.join(TARGETS)}")
-    layer = TARGETS[target][0]
+    n = default_joints() if n_joints is None else n_joints
+    why = check_target(target, n)
+    if why is not None:
+        raise FaultError(f"fault {spec!r}: {why}")
+    layer = Fault(target, kind, None, Schedule(), spec).layer
     kinds = KINDS[layer]
     if kind not in kinds:
         raise FaultError(f"fault {spec!r}: {target} has no fault {kind!r}; it has: {', '.join(kinds)}")
@@ -181,10 +253,10 @@ def parse_fault(spec: str, when: Condition | None = None, optional: bool = False
                          f"(the condition replaces its start); write {target}:{kind}"
                          f"{'=' + raw if raw is not None else ''} with when = `{when.text}`")
     if when is not None:
-        if when.signal not in WHEN_SIGNALS:
+        if when.signal not in when_signals(n):
             raise FaultError(f"fault {spec!r}: when `{when.text}` names {when.signal!r}, which the loop does "
                              f"not supply while it runs, so it would never trigger; a condition may name "
-                             f"{', '.join(WHEN_SIGNALS)} (a time is a schedule: @2s)")
+                             f"{_when_list(n)} (a time is a schedule: @2s)")
         schedule = Schedule(schedule.start, schedule.stop, schedule.on, schedule.off, when)
     return Fault(target, kind, value, schedule, spec.strip(), optional)
 
@@ -222,6 +294,7 @@ class FaultSet:
         self.plant: Any = None
         self.proc: Any = None
         self.gears: list[Any] = []
+        self._channels: dict[int, int] = {}
         #: what a babbling device puts on the wire, given the rng (the link decides:
         #: garbage bytes on serial, high-priority frames on CAN)
         self.babble_unit: Callable[[Any], bytes] = _serial_garbage
@@ -245,7 +318,19 @@ class FaultSet:
         return bool(self.faults)
 
     def bind(self, device: Any, plant: Any, proc: Any) -> None:
+        """The run's device, plant and firmware process; FaultError, one line, for a fault whose
+        target or ``when`` signal the device does not have (pot3 on a 2-joint device)."""
+        n = len(device.joints)
+        for i, f in enumerate(self.faults):
+            why = check_target(f.target, n)
+            if why is None and f.schedule.when is not None and f.schedule.when.signal not in when_signals(n):
+                why = (f"when `{f.schedule.when.text}` names {f.schedule.when.signal!r}, which this device's "
+                       f"loop does not supply; a condition may name {_when_list(n)}")
+            if why is not None:
+                raise FaultError(f"fault {i} `{f.spec}`: {why}")
         self.device, self.plant, self.proc = device, plant, proc
+        #: the ADC channel of each signal fault (index -> channel)
+        self._channels = {i: f.channel(n) for i, f in enumerate(self.faults) if f.layer == "signal"}
 
     # -- per tick -----------------------------------------------------------------
     def begin_tick(self, k: int, t: float, live: Callable[[], dict[str, float]] | None) -> None:
@@ -327,12 +412,15 @@ class FaultSet:
                 out.append((i, f"fault {i} `{f.spec}` never became active: {why}"))
         return out
 
-    def adc(self, k: int, t: float, adc: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    def adc(self, k: int, t: float, adc: tuple[int, ...]) -> tuple[int, ...]:
+        """The ADC counts (pot1..potN, cur1..curN) with the active signal faults applied."""
         out = list(adc)
         for i, f in enumerate(self.faults):
             if not self.active[i] or f.layer != "signal":
                 continue
-            c = f.index
+            c = self._channels.get(i)
+            if c is None:  # not bound to a device: the counts say its joint count (N pots, N currents)
+                c = self._channels[i] = f.channel(len(out) // 2)
             v = out[c]
             kind = f.kind
             if kind in ("open", "short_gnd"):
@@ -356,7 +444,7 @@ class FaultSet:
                 bits = int(f.value or 0)
                 v = (v >> bits) << bits
             out[c] = 0 if v < 0 else (ADC_FULL if v > ADC_FULL else v)
-        return out[0], out[1], out[2], out[3]
+        return tuple(out)
 
     def link(self, k: int, sensor: bytes) -> tuple[bytes, int | None, bool]:
         """What goes on the wire at tick k: (bytes, tick whose answer is owed or None,

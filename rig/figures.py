@@ -16,7 +16,6 @@ from matplotlib.figure import Figure
 from rig.conditions import unreported
 from rig.recorder import Log
 
-JOINTS = ("q1 frontal", "q2 sagittal")
 #: (label, onset s or None if it never became active, stop s or None if it lasts to the end)
 FaultSpan = tuple[str, float | None, float | None]
 _STATE_NAMES = {0: "IDLE", 1: "RUN", 2: "SAFE"}
@@ -52,106 +51,162 @@ def _safe_spans(ax: Axes, t: np.ndarray, state: np.ndarray) -> None:
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color="tab:red", alpha=0.12, lw=0)
 
 
-def write_figures(log: Log, out_dir: Path, title: str = "", faults: list[FaultSpan] | None = None,
-                  patient: bool = False, link: bool = False) -> list[Path]:
-    """angles.png, duty.png, currents.png, adc.png; with ``patient`` also patient.png (tau_ext,
-    f_hat and w), with ``link`` link.png (the link's counters). Every one marks the faults'
-    onsets and spans (by default the log's time-scheduled faults; rig/hil.py passes every
-    fault's measured onset)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if faults is None:  # the log's own: its time-scheduled faults
-        faults = logged_fault_spans(log.meta.get("faults") or [])
-    tk = log.ticks
-    t = tk["t"]
-    t_end = float(t[-1]) if len(t) else 0.0
-    paths = []
+def joint_labels(log: Log) -> list[str]:
+    """``q1 frontal``, ``q2 sagittal``: each joint's angle name with its name from the profile the
+    log records (just ``q3`` when the log has no profile)."""
+    names = log.joint_names
+    generic = [f"joint {j + 1}" for j in range(len(names))]
+    return [f"q{j + 1}" if names == generic else f"q{j + 1} {name}" for j, name in enumerate(names)]
 
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-    for j in range(2):
+
+def _panels(n: int, figsize_one_column: tuple[float, float], row_height: float = 2.0) -> tuple[Figure, list[Axes]]:
+    """``n`` panels over a shared time axis: one column up to four panels (the orthosis' figures
+    as they were), else two columns; the panels in reading order, unused cells hidden."""
+    if n <= 4:
+        fig, grid = plt.subplots(n, 1, figsize=figsize_one_column, sharex=True, squeeze=False)
+        return fig, [row[0] for row in grid]
+    rows = (n + 1) // 2
+    fig, grid = plt.subplots(rows, 2, figsize=(14, max(figsize_one_column[1], row_height * rows)), sharex=True,
+                             squeeze=False)
+    axes = [ax for row in grid for ax in row]
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    for ax in axes[n - 2:n]:  # the bottom panel of each column carries the time axis' ticks
+        ax.xaxis.set_tick_params(labelbottom=True)
+    return fig, axes[:n]
+
+
+def _pairs(n: int, figsize_two_joints: tuple[float, float]) -> tuple[Figure, list[list[Axes]]]:
+    """One row per joint, two panels each (current and torque, pot and current counts)."""
+    w, h = figsize_two_joints
+    fig, grid = plt.subplots(n, 2, figsize=(w, h if n <= 2 else max(h, 1.7 * n)), sharex=True, squeeze=False)
+    return fig, [list(row) for row in grid]
+
+
+def angles_figure(log: Log, title: str = "") -> Figure:
+    """angles.png: each joint's reference, firmware q_d and ground truth q, then every joint's
+    tracking error; one panel per joint (two columns past three joints), time shared."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    fig, axes = _panels(n + 1, (10, 8) if n <= 2 else (10, 2.2 * (n + 1)))
+    for j in range(n):
         ax = axes[j]
         ax.plot(t, np.degrees(tk["q_ref"][:, j]), "k--", lw=1, label="reference (rig)")
         ax.plot(t, np.degrees(tk["q_d"][:, j]), color="tab:orange", lw=1, label="q_d (firmware)")
         ax.plot(t, np.degrees(tk["q"][:, j]), color="tab:blue", lw=1.2, label="q (ground truth)")
-        ax.set_ylabel(f"{JOINTS[j]} (deg)")
+        ax.set_ylabel(f"{labels[j]} (deg)")
         _safe_spans(ax, t, tk["fw_state"])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     err = np.degrees(tk["q"] - tk["q_ref"])
-    axes[2].plot(t, err[:, 0], label="e1")
-    axes[2].plot(t, err[:, 1], label="e2")
-    axes[2].set_ylabel("error (deg)")
-    axes[2].set_xlabel("simulated time (s)")
-    axes[2].legend(fontsize=8)
-    axes[2].grid(alpha=0.3)
+    for j in range(n):
+        axes[n].plot(t, err[:, j], label=f"e{j + 1}")
+    axes[n].set_ylabel("error (deg)")
+    axes[n].set_xlabel("simulated time (s)")
+    axes[n].legend(fontsize=8, ncol=1 if n <= 2 else 2)
+    axes[n].grid(alpha=0.3)
     fig.suptitle(f"{title} — joint angles (red: firmware in safe state)")
-    paths.append(_save(fig, out_dir / "angles.png", faults, t_end))
+    return fig
 
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-    for j in range(2):
+
+def duty_figure(log: Log, title: str = "") -> Figure:
+    """duty.png: each joint's PWM duty, one panel per joint."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    fig, axes = _panels(n, (10, 5) if n <= 2 else (10, 1.8 * n + 1))
+    for j in range(n):
         axes[j].plot(t, tk["duty"][:, j], lw=0.8)
-        axes[j].set_ylabel(f"duty {j + 1}")
+        axes[j].set_ylabel(f"duty {j + 1}" if n <= 2 else f"duty {j + 1}\n{labels[j]}")
         axes[j].grid(alpha=0.3)
         _safe_spans(axes[j], t, tk["fw_state"])
-    axes[1].set_xlabel("simulated time (s)")
+    for ax in axes[-2 if n > 4 else -1:]:
+        ax.set_xlabel("simulated time (s)")
     fig.suptitle(f"{title} — PWM duty applied")
-    paths.append(_save(fig, out_dir / "duty.png", faults, t_end))
+    return fig
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex=True)
-    for j in range(2):
+
+def currents_figure(log: Log, title: str = "") -> Figure:
+    """currents.png: per joint (a row each) the motor current and the joint torques."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    fig, axes = _pairs(n, (11, 5.5))
+    for j in range(n):
         axes[j][0].plot(t, tk["current"][:, j] * 1000, lw=0.6)
         axes[j][0].set_ylabel(f"I{j + 1} (mA)")
         axes[j][1].plot(t, tk["tau_motor"][:, j] * 1000, lw=0.6, label="motor")
         axes[j][1].plot(t, tk["tau_ext"][:, j] * 1000, lw=1.0, label="phantom (J^T f)")
         axes[j][1].plot(t, tk["tau_friction"][:, j] * 1000, lw=0.6, alpha=0.7, label="gearbox friction")
         axes[j][1].set_ylabel(f"joint {j + 1} torque (mN.m)")
+        if n > 2:
+            axes[j][0].set_title(labels[j], fontsize=8, loc="left")
         for ax in axes[j]:
             ax.grid(alpha=0.3)
     axes[0][1].legend(fontsize=7, loc="upper right")
-    for ax in axes[1]:
+    for ax in axes[n - 1]:
         ax.set_xlabel("simulated time (s)")
     fig.suptitle(f"{title} — motor currents and joint torques (ground truth)")
-    paths.append(_save(fig, out_dir / "currents.png", faults, t_end))
+    return fig
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 5), sharex=True)
-    names = ("pot1", "pot2", "cur1", "cur2")
-    for c in range(4):
-        ax = axes[c % 2][c // 2]
+
+def adc_figure(log: Log, title: str = "") -> Figure:
+    """adc.png: the raw counts sent to the firmware, a row per joint: pot j (left), cur j (right)."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    fig, axes = _pairs(n, (10, 5))
+    for c in range(2 * n):
+        j, side = c % n, c // n  # the record's adc: pot1..potN, then cur1..curN
+        ax = axes[j][side]
         ax.plot(t, tk["adc"][:, c], lw=0.6)
-        ax.set_ylabel(f"{names[c]} (counts)")
+        ax.set_ylabel(f"{'pot' if side == 0 else 'cur'}{j + 1} (counts)")
         ax.grid(alpha=0.3)
-    for ax in axes[1]:
+        if n > 2 and side == 0:
+            ax.set_title(labels[j], fontsize=8, loc="left")
+    for ax in axes[n - 1]:
         ax.set_xlabel("simulated time (s)")
     fig.suptitle(f"{title} — raw 12-bit ADC counts sent to the firmware")
-    paths.append(_save(fig, out_dir / "adc.png", faults, t_end))
+    return fig
 
-    if patient:
-        # a signal the run's controller does not report holds the log's default: say so, don't draw it
-        controller = str(log.meta.get("controller", ""))
-        no_f_hat, no_w = unreported(controller, "f_hat1"), unreported(controller, "w")
-        fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
-        for j in range(2):
-            axes[j].plot(t, tk["tau_ext"][:, j], lw=1.0, label=f"tau_ext{j + 1} (true, J^T f)")
-            if no_f_hat is None:
-                axes[j].plot(t, tk["f_hat"][:, j], lw=1.0, label=f"f_hat{j + 1} (firmware estimate)")
-            axes[j].set_ylabel(f"joint {j + 1} (N.m)")
-            axes[j].legend(fontsize=7, loc="upper right")
-        if no_f_hat is not None:
-            _note(axes[0], no_f_hat.replace("f_hat1", "f_hat", 1))
-        if no_w is None:
-            axes[2].plot(t, tk["w"], lw=1.0, color="tab:green", label="w (firmware weighting)")
-        else:
-            _note(axes[2], no_w)
-        axes[2].set_ylabel("w")
-        axes[2].set_ylim(-0.05, 1.05)
-        axes[2].set_xlabel("simulated time (s)")
-        for ax in axes:
-            ax.grid(alpha=0.3)
-            _safe_spans(ax, t, tk["fw_state"])
-        fig.suptitle(f"{title} — interaction torque and the firmware's weighting w")
-        paths.append(_save(fig, out_dir / "patient.png", faults, t_end))
 
-    if not link:
-        return paths
+def patient_figure(log: Log, title: str = "") -> Figure:
+    """patient.png: per joint the true interaction torque and the firmware's estimate, then w."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    # a signal the run's controller does not report holds the log's default: say so, don't draw it
+    controller = str(log.meta.get("controller", ""))
+    no_f_hat, no_w = unreported(controller, "f_hat1"), unreported(controller, "w")
+    fig, axes = _panels(n + 1, (10, 7) if n <= 2 else (10, 2.0 * (n + 1)))
+    for j in range(n):
+        axes[j].plot(t, tk["tau_ext"][:, j], lw=1.0, label=f"tau_ext{j + 1} (true, J^T f)")
+        if no_f_hat is None:
+            axes[j].plot(t, tk["f_hat"][:, j], lw=1.0, label=f"f_hat{j + 1} (firmware estimate)")
+        axes[j].set_ylabel(f"joint {j + 1} (N.m)" if n <= 2 else f"{labels[j]} (N.m)")
+        axes[j].legend(fontsize=7, loc="upper right")
+    if no_f_hat is not None:
+        _note(axes[0], no_f_hat.replace("f_hat1", "f_hat", 1))
+    w_ax = axes[n]
+    if no_w is None:
+        w_ax.plot(t, tk["w"], lw=1.0, color="tab:green", label="w (firmware weighting)")
+    else:
+        _note(w_ax, no_w)
+    w_ax.set_ylabel("w")
+    w_ax.set_ylim(-0.05, 1.05)
+    w_ax.set_xlabel("simulated time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        _safe_spans(ax, t, tk["fw_state"])
+    fig.suptitle(f"{title} — interaction torque and the firmware's weighting w")
+    return fig
+
+
+def link_figure(log: Log, title: str = "") -> Figure:
+    """link.png: the link's cumulative counters."""
+    tk = log.ticks
+    t = tk["t"]
     fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
     for name in ("link_tx_frames", "link_rx_frames"):
         axes[0].plot(t, tk[name], lw=1.0, label=name)
@@ -165,8 +220,28 @@ def write_figures(log: Log, out_dir: Path, title: str = "", faults: list[FaultSp
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"{title} — link counters")
-    paths.append(_save(fig, out_dir / "link.png", faults, t_end))
-    return paths
+    return fig
+
+
+def write_figures(log: Log, out_dir: Path, title: str = "", faults: list[FaultSpan] | None = None,
+                  patient: bool = False, link: bool = False) -> list[Path]:
+    """angles.png, duty.png, currents.png, adc.png; with ``patient`` also patient.png (tau_ext,
+    f_hat and w), with ``link`` link.png (the link's counters). Every one marks the faults'
+    onsets and spans (by default the log's time-scheduled faults; rig/hil.py passes every
+    fault's measured onset). The joints are the log's (its record's joint count, its profile's
+    names): one panel or row per joint, over a shared time axis."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if faults is None:  # the log's own: its time-scheduled faults
+        faults = logged_fault_spans(log.meta.get("faults") or [])
+    t = log.ticks["t"]
+    t_end = float(t[-1]) if len(t) else 0.0
+    drawn = [("angles.png", angles_figure), ("duty.png", duty_figure), ("currents.png", currents_figure),
+             ("adc.png", adc_figure)]
+    if patient:
+        drawn.append(("patient.png", patient_figure))
+    if link:
+        drawn.append(("link.png", link_figure))
+    return [_save(build(log, title), out_dir / name, faults, t_end) for name, build in drawn]
 
 
 def logged_fault_spans(specs: list[str]) -> list[FaultSpan]:

@@ -29,12 +29,12 @@ from typing import Any
 import numpy as np
 
 from rig.conditions import (
-    SIGNALS,
     STATES,
     Condition,
     ConditionError,
     parse_condition,
     parse_duration,
+    signal_unit,
     unreported,
 )
 from rig.criteria import CriterionError, signals_named
@@ -138,9 +138,14 @@ class HilResult:
         if why is not None:
             raise HilUsageError(f"{why} (docs/hil-api.md)")
 
+    @property
+    def n_joints(self) -> int:
+        """The joint count of the run's device (its log's record)."""
+        return self.data.n_joints
+
     def _cond(self, text: str, where: str) -> Condition:
         __tracebackhide__ = True
-        cond = _condition(text, where)
+        cond = _condition(text, where, self.n_joints)
         self._check_reported(cond.signal)
         return cond
 
@@ -219,25 +224,32 @@ class HilResult:
         self._record("holds", f"{condition} {where}", True, None, cond, f"holds at all {n} ticks",
                      None, lo, hi, None, "")
 
-    def assert_rmse(self, max_deg: float, joints: Sequence[int] = (1, 2),
+    def assert_rmse(self, max_deg: float, joints: Sequence[int] | None = None,
                     window: Window = None) -> list[float]:
         """The RMS tracking error, ground truth q against the rig's reference q_ref, is at most
-        ``max_deg`` for each of ``joints`` (default both) over the window; returns the RMSEs."""
+        ``max_deg`` for each of ``joints`` (1-based; default every joint of the run's device) over
+        the window; returns the RMSEs."""
         __tracebackhide__ = True
         if isinstance(max_deg, bool) or not isinstance(max_deg, int | float | np.floating) \
                 or not math.isfinite(max_deg) or max_deg <= 0:
             raise HilUsageError(f"assert_rmse(max_deg={max_deg!r}): expected a finite number of degrees > 0")
-        if not len(joints):  # no joint: nothing would be checked, and the assertion would pass
-            raise HilUsageError(f"joints={tuple(joints)!r}: name joint 1, 2 or both (the default)")
+        n = self.n_joints
+        valid = "joint 1" if n == 1 else f"joints 1..{n}"
+        if joints is None:
+            joints = range(1, n + 1)
+        elif not len(joints):  # no joint: nothing would be checked, and the assertion would pass
+            raise HilUsageError(f"joints={tuple(joints)!r}: name one or more of the device's {valid}, or "
+                                "leave it out for all")
+        for j in joints:
+            if isinstance(j, bool) or not isinstance(j, int | np.integer) or not 1 <= j <= n:
+                raise HilUsageError(f"joints={tuple(joints)!r}: the device has {valid}")
         lo, hi, sel = self.window(window)
         out = []
         for j in joints:
-            if j not in (1, 2):
-                raise HilUsageError(f"joints={tuple(joints)!r}: the joints are 1 and 2")
             e = self.signal(f"e{j}")[sel]
             v = float(np.sqrt(np.mean(e**2)))
             out.append(v)
-            cond = parse_condition(f"|e{j}| <= {max_deg!r}")
+            cond = parse_condition(f"|e{j}| <= {max_deg!r}", n)
             k_sel = int(np.argmax(np.abs(e)))
             k = int(np.flatnonzero(sel)[k_sel])
             margin = f"RMSE {v:.3g} deg of <= {max_deg:g}"
@@ -307,7 +319,7 @@ class HilResult:
         xs = np.where(sel, x, -np.inf if kind == "max" else np.inf)
         k = int(np.argmax(xs) if kind == "max" else np.argmin(xs))
         peak = float(x[k])
-        unit = SIGNALS[base][3]
+        unit = signal_unit(base)
         lim_show = self._value_text(base, cond.value)
         word = "peak" if kind == "max" else "minimum"
         margin = f"{word} {self._value_text(base, peak)} of {op} {lim_show}"
@@ -367,7 +379,7 @@ class HilResult:
 
     @staticmethod
     def _value_text(signal: str, v: float) -> str:
-        unit = SIGNALS[signal][3]
+        unit = signal_unit(signal)
         if unit == "state":
             names = {n: s for s, n in STATES.items()}
             return names.get(int(v), f"state {int(v)}")
@@ -380,7 +392,7 @@ class HilResult:
         fig = self._check_figure(cond, k, lo, hi, text if passed else message, passed) if self.draw else None
         t = None if t is None else float(t)
         if unit is None:
-            unit = "ms" if kind == "expect" else SIGNALS[cond.signal][3]
+            unit = "ms" if kind == "expect" else signal_unit(cond.signal)
         self.checks.append(Check(kind, text, passed, value, cond.value if limit is None else limit, unit,
                                  margin, t, str(fig) if fig else None, self.index))
         if not passed:
@@ -393,7 +405,7 @@ class HilResult:
         from rig.figures import check_figure
 
         label = f"|{cond.signal}|" if cond.absolute else cond.signal
-        unit = SIGNALS[cond.signal][3]
+        unit = signal_unit(cond.signal)
         n = len(self.checks) + 1
         path = self.out_dir / (f"check_{n}.png" if passed else f"failure_{n}.png")
         return check_figure(path, self.t, self._cond_signal(cond), label, unit, cond.value, (lo, hi), k,
@@ -415,15 +427,16 @@ def _signal_array(ticks: np.ndarray, base: str) -> np.ndarray:
     __tracebackhide__ = True
     from rig.conditions import signal_array
 
-    if base not in SIGNALS:
-        raise HilUsageError(f"unknown signal {base!r}; known: {', '.join(SIGNALS)} (docs/hil-api.md)")
-    return signal_array(ticks, base)
+    try:
+        return signal_array(ticks, base)
+    except ConditionError as err:
+        raise HilUsageError(f"{err} (docs/hil-api.md)") from None
 
 
-def _condition(text: str, where: str) -> Condition:
+def _condition(text: str, where: str, n_joints: int | None = None) -> Condition:
     __tracebackhide__ = True
     try:
-        return parse_condition(text)
+        return parse_condition(text, n_joints)
     except ConditionError as err:
         raise HilUsageError(f"{where}: {err}") from None
 

@@ -458,7 +458,7 @@ class Run:
                     "firmware_version": fid.version, "protocol_version": fid.protocol_version,
                     "faults": [f.spec for f in self.fault_set.faults],
                     "format": "orthosis-hil log 1"}
-            rec = Recorder(log_path, meta)
+            rec = Recorder(log_path, meta, n_joints=len(device.joints))
             rec.event(0, "start")
             rec_events = rec
 

@@ -61,6 +61,11 @@ class ProtocolMonitor:
         self.strict = strict_ticks
         self.on_violation = on_violation
         self.duty_raw_max = round(1.0 / cmd.scale("duty1", 1))
+        # COMMAND's fields by position: state, duty1..dutyN, enable1..enableN, faults (any joint count)
+        names = [sig.name for sig in cmd.signals]
+        self._state_at, self._faults_at = names.index("state"), names.index("faults")
+        self._duty_at = [i for i, n in enumerate(names) if n.startswith("duty")]
+        self._enable_at = [i for i, n in enumerate(names) if n.startswith("enable")]
         self.states = {v: k for k, v in cat.choices("COMMAND", "state").items()}
         self.cmd_id = cmd.frame_id
         self.tref_id = cat["TELEM_REF"].frame_id
@@ -119,17 +124,19 @@ class ProtocolMonitor:
         Checks the fields and the answer sequence; the loop checks the echo (it knows
         which tick is owed) and calls :meth:`echo_violation`.
         """
-        state, d1, d2, en1, en2, faults = int(c[1]), c[2], c[3], c[4], c[5], int(c[6])
-        if abs(d1) > self.duty_raw_max or abs(d2) > self.duty_raw_max:
-            self.violation(tick, "duty_range", f"COMMAND({answered}) duty {d1 / self.duty_raw_max:g} / "
-                                               f"{d2 / self.duty_raw_max:g} outside [-1, 1]")
+        state, faults = int(c[self._state_at]), int(c[self._faults_at])
+        duties = [c[i] for i in self._duty_at]
+        top = self.duty_raw_max
+        if any(abs(d) > top for d in duties):
+            self.violation(tick, "duty_range", f"COMMAND({answered}) duty "
+                                               f"{' / '.join(f'{d / top:g}' for d in duties)} outside [-1, 1]")
         if state not in self.states:
             self.violation(tick, "state", f"COMMAND({answered}) state {state} (defined: "
                                           f"{', '.join(f'{v} {k}' for v, k in sorted(self.states.items()))})")
         if faults & ~DEFINED_FAULT_BITS:
             self.violation(tick, "fault_bits", f"COMMAND({answered}) faults {faults:#06x}: bits "
                                                f"{faults & ~DEFINED_FAULT_BITS:#06x} are not defined")
-        if (en1 or en2) and state != STATE_RUN:
+        if state != STATE_RUN and any(c[i] for i in self._enable_at):
             self.violation(tick, "enable_not_run", f"COMMAND({answered}) enables a bridge in state "
                                                    f"{self.states.get(state, state)}")
         group = tuple(self._group)
@@ -146,7 +153,8 @@ class ProtocolMonitor:
     def safe_report(self, c: tuple[float, ...], answered: int) -> bool:
         """A repeat of the last answered tick is legitimate when it reports the safe state
         (a wall-clock watchdog tripped between ticks: docs/protocol.md)."""
-        return answered == self.last_answered and int(c[1]) == STATE_SAFE and not (c[4] or c[5])
+        return (answered == self.last_answered and int(c[self._state_at]) == STATE_SAFE
+                and not any(c[i] for i in self._enable_at))
 
     def echo_violation(self, tick: int, detail: str) -> None:
         self.violation(tick, "tick_echo", detail)

@@ -24,6 +24,7 @@ import importlib
 import io
 import json
 import os
+import re
 import signal
 import struct
 import threading
@@ -40,53 +41,169 @@ from mcap.writer import CompressionType, Writer
 
 from rig.errors import RigError
 
-#: (name, ROS 1 type, count) of every per-tick field, in wire order
-TICK_FIELDS: list[tuple[str, str, int]] = [
+#: the per-tick fields in wire order: (name, ROS 1 type, count), the count a number or a multiple of
+#: the device's joint count ("n": one element per joint, "2n": the ADC's pot1..potN, cur1..curN)
+_TEMPLATE: list[tuple[str, str, int | str]] = [
     ("tick", "uint32", 1),
     ("t", "float64", 1),          # s, simulated
-    ("q", "float64", 2),          # rad, ground truth
-    ("dq", "float64", 2),         # rad/s
-    ("q_ref", "float64", 2),      # rad, the rig's planner (reference for metrics)
-    ("tau_motor", "float64", 2),  # N.m, motor torque applied over this tick
-    ("tau_ext", "float64", 2),    # N.m, fixtures' J^T f
-    ("tau_friction", "float64", 2),  # N.m, gearbox Coulomb friction reaction
-    ("ee", "float64", 3),         # m, head phantom centre
-    ("current", "float64", 2),    # A, true motor current at the sample
-    ("voltage", "float64", 2),    # V, bridge terminal voltage
-    ("adc", "uint16", 4),         # counts sent to the firmware: pot1, pot2, cur1, cur2
+    ("q", "float64", "n"),        # rad, ground truth
+    ("dq", "float64", "n"),       # rad/s
+    ("q_ref", "float64", "n"),    # rad, the rig's planner (reference for metrics)
+    ("tau_motor", "float64", "n"),  # N.m, motor torque applied over this tick
+    ("tau_ext", "float64", "n"),  # N.m, fixtures' J^T f
+    ("tau_friction", "float64", "n"),  # N.m, gearbox Coulomb friction reaction
+    ("ee", "float64", 3),         # m, the end effector (the orthosis: head phantom centre)
+    ("current", "float64", "n"),  # A, true motor current at the sample
+    ("voltage", "float64", "n"),  # V, bridge terminal voltage
+    ("adc", "uint16", "2n"),      # counts sent to the firmware: pot1..potN, cur1..curN
     ("sensor_sent", "uint8", 1),  # 1 if SENSOR went out this tick, 0 if suppressed
     ("diag", "uint8", 1),         # SENSOR.status bits
-    ("duty", "float64", 2),       # duty applied over this tick
-    ("enable", "uint8", 2),
+    ("duty", "float64", "n"),     # duty applied over this tick
+    ("enable", "uint8", "n"),
     ("cmd_tick", "int32", 1),     # tick whose command is applied (-1: none yet)
     ("fw_state", "uint8", 1),     # COMMAND.state of that command
     ("fw_faults", "uint16", 1),
-    ("q_d", "float64", 2),        # rad, firmware telemetry (TELEM_REF)
-    ("tau_cmd", "float64", 2),    # N.m, TELEM_CTRL
-    ("s", "float64", 2),          # TELEM_CTRL s1, s2
+    ("q_d", "float64", "n"),      # rad, firmware telemetry (TELEM_REF)
+    ("tau_cmd", "float64", "n"),  # N.m, TELEM_CTRL
+    ("s", "float64", "n"),        # TELEM_CTRL s1..sN
     ("w", "float64", 1),          # TELEM_IMP: weighting ([GV2019] eq. 6); 1 without telemetry level 1
-    ("f_hat", "float64", 2),      # N.m, TELEM_IMP: the firmware's interaction-torque estimate
-    ("k_a", "float64", 2),        # TELEM_GAIN: K_tr (ASMC) or epsilon (FSMC)
-    ("k_b", "float64", 2),        # TELEM_GAIN: K_c (ASMC) or delta epsilon (FSMC)
-    ("est_tau", "float64", 2),    # N.m, the rig's online Kalman estimate of the interaction torque
-    ("est_sigma", "float64", 2),  # N.m, its standard deviation
+    ("f_hat", "float64", "n"),    # N.m, TELEM_IMP: the firmware's interaction-torque estimate
+    ("k_a", "float64", "n"),      # TELEM_GAIN: K_tr (ASMC) or epsilon (FSMC)
+    ("k_b", "float64", "n"),      # TELEM_GAIN: K_c (ASMC) or delta epsilon (FSMC)
+    ("est_tau", "float64", "n"),  # N.m, the rig's online Kalman estimate of the interaction torque
+    ("est_sigma", "float64", "n"),  # N.m, its standard deviation
     ("fw_bad_frames", "uint16", 1),
     ("link_tx_frames", "uint32", 1),
     ("link_rx_frames", "uint32", 1),
     ("link_bad_frames", "uint32", 1),
     ("link_drops", "uint32", 1),
 ]
+#: the fields with one element per joint (an array in the record for any joint count, also 1)
+PER_JOINT_FIELDS = tuple(name for name, _, c in _TEMPLATE if c == "n")
+#: the largest joint count a record takes (the ADC's 2N channels and the firmware's tables stay
+#: far below it; a larger count is a mistake, refused with one line)
+MAX_JOINTS = 64
 
 _STRUCT_CODE = {"uint8": "B", "uint16": "H", "uint32": "I", "int32": "i", "float64": "d"}
 _NP_CODE = {"uint8": "u1", "uint16": "<u2", "uint32": "<u4", "int32": "<i4", "float64": "<f8"}
 
-TICK_STRUCT = struct.Struct("<" + "".join(f"{n}{_STRUCT_CODE[t]}" for _, t, n in TICK_FIELDS))
-TICK_DTYPE = np.dtype([(name, _NP_CODE[t], (n,)) if n > 1 else (name, _NP_CODE[t])
-                       for name, t, n in TICK_FIELDS])
-assert TICK_DTYPE.itemsize == TICK_STRUCT.size
 
-TICK_SCHEMA = "\n".join(f"{t}[{n}] {name}" if n > 1 else f"{t} {name}"
-                        for name, t, n in TICK_FIELDS).encode()
+def _check_joints(n_joints: int) -> int:
+    if isinstance(n_joints, bool) or not isinstance(n_joints, int) or not 1 <= n_joints <= MAX_JOINTS:
+        raise ValueError(f"tick record: n_joints must be a whole number 1..{MAX_JOINTS} (the device's "
+                         f"joint count, len(profile.joints)), got {n_joints!r}")
+    return n_joints
+
+
+def tick_fields(n_joints: int) -> list[tuple[str, str, int]]:
+    """(name, ROS 1 type, count) of every per-tick field, in wire order, for a device with
+    ``n_joints`` joints: the per-joint fields have n elements, ``adc`` 2n (pot1..potN, cur1..curN),
+    ``ee`` 3."""
+    n = _check_joints(n_joints)
+    return [(name, t, n if c == "n" else 2 * n if c == "2n" else int(c)) for name, t, c in _TEMPLATE]
+
+
+class TickLayout:
+    """One record layout: its fields, the struct that packs a tick, the numpy dtype that reads the
+    ticks back, and the ROS 1 schema the log carries (the reader takes the layout from it).
+
+    A field is an array when it has more than one element or is a per-joint field (so a 1-joint
+    device's ``q`` is an array of one, as a 7-joint device's is of seven)."""
+
+    def __init__(self, fields: list[tuple[str, str, int]], n_joints: int | None = None,
+                 arrays: frozenset[str] | None = None) -> None:
+        self.fields = [(str(name), str(t), int(c)) for name, t, c in fields]
+        self.arrays = arrays if arrays is not None else frozenset(
+            name for name, _, c in self.fields if c > 1 or name in PER_JOINT_FIELDS)
+        counts = {name: c for name, _, c in self.fields}
+        #: the joint count: the number of elements of ``q`` (None for a record without ``q``)
+        self.n_joints = n_joints if n_joints is not None else counts.get("q")
+        self.struct = struct.Struct("<" + "".join(f"{c}{_STRUCT_CODE[t]}" for _, t, c in self.fields))
+        self.dtype = np.dtype([(name, _NP_CODE[t], (c,)) if name in self.arrays else (name, _NP_CODE[t])
+                               for name, t, c in self.fields])
+        assert self.dtype.itemsize == self.struct.size
+        self.schema = "\n".join(f"{t}[{c}] {name}" if name in self.arrays else f"{t} {name}"
+                                 for name, t, c in self.fields).encode()
+
+    @property
+    def values(self) -> int:
+        """The values of one tick (``Recorder.tick``'s tuple length)."""
+        return sum(c for _, _, c in self.fields)
+
+
+_LAYOUTS: dict[int, TickLayout] = {}
+_SCHEMAS: dict[bytes, TickLayout | None] = {}
+_SCHEMA_LINE = re.compile(r"(uint8|uint16|uint32|int32|float64)(?:\[([0-9]{1,6})\])? ([a-z_][a-z_0-9]*)")
+
+
+def tick_layout(n_joints: int) -> TickLayout:
+    """The record layout of a device with ``n_joints`` joints (cached)."""
+    lay = _LAYOUTS.get(n_joints)
+    if lay is None:
+        lay = _LAYOUTS[n_joints] = TickLayout(tick_fields(n_joints), n_joints)
+    return lay
+
+
+def layout_from_schema(schema: bytes) -> TickLayout | None:
+    """The layout a log's ``/tick`` schema describes, or None when it is not a record of this rig
+    (a line that is not ``TYPE name`` / ``TYPE[count] name``, or no ``q``)."""
+    if schema in _SCHEMAS:
+        return _SCHEMAS[schema]
+    lay: TickLayout | None = None
+    try:
+        lines = schema.decode("ascii").split("\n")
+    except UnicodeDecodeError:
+        lines = []
+    fields, arrays = [], set()
+    for line in lines:
+        m = _SCHEMA_LINE.fullmatch(line)
+        if m is None:
+            fields = []
+            break
+        t, count, name = m.groups()
+        fields.append((name, t, int(count) if count is not None else 1))
+        if count is not None:
+            arrays.add(name)
+    names = [f[0] for f in fields]
+    if fields and len(set(names)) == len(names) and "q" in arrays and all(c >= 1 for _, _, c in fields):
+        lay = TickLayout(fields, arrays=frozenset(arrays))
+    if len(_SCHEMAS) < 64:
+        _SCHEMAS[schema] = lay
+    return lay
+
+
+def _default_joints() -> int:
+    """The default device's joint count (virtual_device's default profile)."""
+    from virtual_device import load_profile
+
+    return len(load_profile().joints)
+
+
+#: the default device's layout; module-level names kept for the code that packs or reads a tick
+#: of it (a device of another joint count: :func:`tick_layout`)
+DEFAULT_LAYOUT = tick_layout(_default_joints())
+#: (name, ROS 1 type, count) of every per-tick field of the default device, in wire order
+TICK_FIELDS: list[tuple[str, str, int]] = DEFAULT_LAYOUT.fields
+TICK_STRUCT = DEFAULT_LAYOUT.struct
+TICK_DTYPE = DEFAULT_LAYOUT.dtype
+TICK_SCHEMA = DEFAULT_LAYOUT.schema
+
+
+def log_joint_names(meta: dict[str, Any], n_joints: int) -> list[str]:
+    """The joints' names of a run, from the profile its log records (``profile_text``), or
+    ``joint 1`` .. ``joint N`` when the log has none that fits ``n_joints``."""
+    names: list[str] = []
+    text = meta.get("profile_text")
+    if isinstance(text, str):
+        import tomllib
+
+        with contextlib.suppress(tomllib.TOMLDecodeError, AttributeError, TypeError):
+            got = tomllib.loads(text).get("device", {}).get("joints")
+            if isinstance(got, list) and all(isinstance(x, str) for x in got):
+                names = got
+    if len(names) != n_joints:
+        names = [f"joint {j + 1}" for j in range(n_joints)]
+    return names
 
 
 class LogWriteError(RigError):
@@ -229,8 +346,21 @@ class Recorder:
     ``close`` writes the rest.
     """
 
-    def __init__(self, path: Path, meta: dict[str, Any], chunk_size: int = 64 * 1024) -> None:
+    def __init__(self, path: Path, meta: dict[str, Any], chunk_size: int = 64 * 1024, *,
+                 n_joints: int | None = None, layout: TickLayout | None = None) -> None:
+        """``n_joints``: the device's joint count, which sets the record's layout
+        (:func:`tick_layout`); or the ``layout`` itself; neither: the default device's."""
         self.path = path
+        if layout is None:
+            layout = DEFAULT_LAYOUT if n_joints is None else tick_layout(n_joints)
+        elif n_joints is not None and layout.n_joints != n_joints:
+            raise ValueError(f"Recorder: the layout has {layout.n_joints} joints, n_joints says {n_joints}")
+        #: the record's layout: fields, struct, dtype and schema
+        self.layout = layout
+        #: the device's joint count the record is laid out for
+        self.n_joints = layout.n_joints
+        tick_struct = layout.struct
+        self._size = tick_struct.size
         #: the write error that ended the log (nothing more is written after it)
         self.failed: LogWriteError | None = None
         try:
@@ -241,22 +371,22 @@ class Recorder:
         stream: BinaryIO = self._f  # type: ignore[assignment]
         w = Writer(stream, chunk_size=_NEVER, compression=CompressionType.LZ4)
         self._w = w
-        self._pack = TICK_STRUCT.pack
+        self._pack = tick_struct.pack
         self._add = w.add_message
         #: the open chunk and the statistics the tick messages are added to directly, or None
         self._direct = _chunk_parts(w)
         #: a tick packed with its MCAP record head (the record as Message.write writes it)
-        self._pack_record = struct.Struct(_MESSAGE_HEAD + TICK_STRUCT.format.lstrip("<")).pack
+        self._pack_record = struct.Struct(_MESSAGE_HEAD + tick_struct.format.lstrip("<")).pack
         #: ticks packed, not yet handed to the writer: (log time, data)
         self._held: list[tuple[int, bytes]] = []
         self._written = 0  # ticks handed to the writer
         self._in_chunk = 0  # of those, in the chunk not yet written
-        self._chunk_ticks = max(1, chunk_size // (TICK_STRUCT.size + _MESSAGE_OVERHEAD))
+        self._chunk_ticks = max(1, chunk_size // (tick_struct.size + _MESSAGE_OVERHEAD))
         self._slice = min(_HAND_OVER_TICKS, self._chunk_ticks)
         try:
             with _signals_held():
                 w.start(profile="", library="orthosis-hil rig")
-                sid = w.register_schema(name="orthosis_hil/Tick", encoding="ros1msg", data=TICK_SCHEMA)
+                sid = w.register_schema(name="orthosis_hil/Tick", encoding="ros1msg", data=layout.schema)
                 self._tick_ch = w.register_channel(topic="/tick", message_encoding="ros1", schema_id=sid)
                 jid = w.register_schema(name="json", encoding="jsonschema", data=b"{}")
                 self._meta_ch = w.register_channel(topic="/meta", message_encoding="json", schema_id=jid)
@@ -331,11 +461,11 @@ class Recorder:
         self._in_chunk += n
 
     def tick(self, t_ns: int, values: tuple[Any, ...]) -> None:
-        """One tick: ``values`` flat in TICK_FIELDS order. Raises LogWriteError when the chunk it
-        completes cannot be written."""
+        """One tick: ``values`` flat in the layout's field order. Raises LogWriteError when the chunk
+        it completes cannot be written."""
         held = self._held
         if self._direct is not None:  # the MCAP record whole: its sequence is the tick's number
-            held.append((t_ns, self._pack_record(_OP_MESSAGE, TICK_STRUCT.size + 22, self._tick_ch,
+            held.append((t_ns, self._pack_record(_OP_MESSAGE, self._size + 22, self._tick_ch,
                                                  self._written + len(held), t_ns, t_ns, *values)))
         else:
             held.append((t_ns, self._pack(*values)))  # one step: the tick is held, or it is not
@@ -376,7 +506,8 @@ class Recorder:
 
 
 class Log:
-    """A run log read back: ``ticks`` is a numpy structured array (TICK_DTYPE)."""
+    """A run log read back: ``ticks`` is a numpy structured array in the layout the log's schema
+    gives (:class:`TickLayout`; ``n_joints`` is its joint count)."""
 
     def __init__(self, meta: dict[str, Any], ticks: np.ndarray, events: list[dict[str, Any]],
                  complete: bool) -> None:
@@ -386,6 +517,16 @@ class Log:
         #: False when the file was cut short (the rig itself crashed)
         self.complete = complete
 
+    @property
+    def n_joints(self) -> int:
+        """The joint count of the device the run had: the elements of the record's ``q``."""
+        return ticks_joints(self.ticks)
+
+    @property
+    def joint_names(self) -> list[str]:
+        """The joints' names from the profile the log records (``joint j`` without one)."""
+        return log_joint_names(self.meta, self.n_joints)
+
     def __getitem__(self, name: str) -> np.ndarray:
         return self.ticks[name]
 
@@ -393,16 +534,44 @@ class Log:
         return len(self.ticks)
 
 
+def ticks_joints(ticks: np.ndarray) -> int:
+    """The joint count of a tick array: the elements of its ``q`` field."""
+    fields = ticks.dtype.fields or {}
+    if "q" not in fields:
+        raise ValueError("the tick array has no field q: not a tick record of this rig")
+    shape = fields["q"][0].shape
+    return int(shape[0]) if shape else 1
+
+
+def _empty_layout(meta: dict[str, Any]) -> TickLayout:
+    """The layout of a log without a tick: that of the profile it records, else the default's."""
+    text = meta.get("profile_text")
+    if isinstance(text, str):
+        import tomllib
+
+        with contextlib.suppress(tomllib.TOMLDecodeError, AttributeError, TypeError, ValueError):
+            joints = tomllib.loads(text).get("device", {}).get("joints")
+            if isinstance(joints, list) and joints:
+                return tick_layout(len(joints))
+    return DEFAULT_LAYOUT
+
+
 def read_log(path: str | Path) -> Log:
-    """Read a log, also one cut short: everything up to the cut comes back."""
+    """Read a log, also one cut short: everything up to the cut comes back, in the layout of the
+    log's own ``/tick`` schema (any joint count)."""
     data = Path(path).read_bytes()
     chunks: list[bytes] = []
     meta: dict[str, Any] = {}
     events: list[dict[str, Any]] = []
     complete = True
+    schema: bytes | None = None
+    foreign = False  # a /tick channel whose schema is not a record of this rig
     try:
-        for _schema, channel, msg in NonSeekingReader(io.BytesIO(data)).iter_messages(log_time_order=False):
+        for sch, channel, msg in NonSeekingReader(io.BytesIO(data)).iter_messages(log_time_order=False):
             if channel.topic == "/tick":
+                if schema is None:
+                    schema = bytes(sch.data) if sch is not None else b""
+                    foreign = layout_from_schema(schema) is None
                 chunks.append(msg.data)
             elif channel.topic == "/meta":
                 m = json.loads(msg.data)
@@ -413,10 +582,15 @@ def read_log(path: str | Path) -> Log:
                     events.append(e)
     except (McapError, EOFError, struct.error, ValueError, RuntimeError):  # RuntimeError: lz4
         complete = False
+    layout = layout_from_schema(schema) if schema is not None and not foreign else None
+    if layout is None:
+        layout = _empty_layout(meta)
+        if schema is not None:  # tick messages this rig did not write
+            chunks, complete = [], False
     try:
-        ticks = np.frombuffer(b"".join(chunks), dtype=TICK_DTYPE)
+        ticks = np.frombuffer(b"".join(chunks), dtype=layout.dtype)
     except ValueError:  # tick messages of another size: not this rig's log
-        ticks = np.zeros(0, dtype=TICK_DTYPE)
+        ticks = np.zeros(0, dtype=layout.dtype)
         complete = False
     return Log(meta, ticks, events, complete)
 

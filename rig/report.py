@@ -128,10 +128,12 @@ def _comparisons(entries: list[TestEntry], base: Path) -> list[str]:
             continue
         if not out:
             out.append("<h2 id='comparisons'>Parametrized tests compared</h2>")
+        joints = _joints_header(max((len(r.get("metrics", {}).get("rmse_deg") or []) for e in cases
+                                     for r in e.runs or [{}]), default=0))
         out.append(f"<h3>{html.escape(name)}</h3><table class='compare'><tr><th>case</th><th>status</th>"
                    "<th>controller</th><th>faults</th><th>patient</th><th>seed</th>"
-                   "<th>RMSE q1 / q2 (deg)</th>"
-                   "<th>max error q1 / q2 (deg)</th><th>safe_ticks</th><th>assertions (margin)</th></tr>")
+                   f"<th>RMSE {joints} (deg)</th>"
+                   f"<th>max error {joints} (deg)</th><th>safe_ticks</th><th>assertions (margin)</th></tr>")
         for e in cases:
             case = e.nodeid.split("[", 1)[1][:-1]
             for r in e.runs or [{}]:
@@ -154,7 +156,7 @@ def _comparison_figure(name: str, cases: list[TestEntry], base: Path) -> Path | 
     """The first run of each case: its first asserted signal (or e1) over time, and the RMSEs."""
     import matplotlib
 
-    from rig.conditions import SIGNALS, signal_array
+    from rig.conditions import ConditionError, signal_array, signal_unit
     from rig.recorder import read_log
 
     matplotlib.use("Agg")
@@ -172,21 +174,27 @@ def _comparison_figure(name: str, cases: list[TestEntry], base: Path) -> Path | 
             tk = read_log(Path(r["metrics"]["log"])).ticks
         except (OSError, KeyError, ValueError):
             continue
-        x = signal_array(tk, base_sig)
+        try:
+            x = signal_array(tk, base_sig)
+        except ConditionError:  # a signal this run's device does not have
+            continue
         axes[0].plot(tk["t"], abs(x) if absolute else x, lw=1, label=case)
     limits = {c["limit"] for _, r in runs for c in r.get("checks", [])[:1] if c.get("limit") is not None}
     for lim in limits:
         axes[0].axhline(lim, color="tab:red", ls="--", lw=1)
-    axes[0].set_ylabel(f"{sig} ({SIGNALS[base_sig][3]})")
+    axes[0].set_ylabel(f"{sig} ({signal_unit(base_sig)})")
     axes[0].set_xlabel("simulated time (s)")
     if any(not str(line.get_label()).startswith("_") for line in axes[0].get_lines()):
         axes[0].legend(fontsize=7)
     axes[0].grid(alpha=0.3)
     labels = [case for case, _ in runs]
-    rm = [r.get("metrics", {}).get("rmse_deg") or [0.0, 0.0] for _, r in runs]
+    rm = [r.get("metrics", {}).get("rmse_deg") or [] for _, r in runs]
+    n = max((len(v) for v in rm), default=0)  # the joints: each run's record has its device's
     xs = range(len(labels))
-    axes[1].bar([x - 0.2 for x in xs], [v[0] for v in rm], 0.4, label="q1")
-    axes[1].bar([x + 0.2 for x in xs], [v[1] for v in rm], 0.4, label="q2")
+    width = 0.8 / max(n, 1)
+    for j in range(n):
+        axes[1].bar([x - 0.4 + width * (j + 0.5) for x in xs], [v[j] if j < len(v) else 0.0 for v in rm],
+                    width, label=f"q{j + 1}")
     axes[1].set_xticks(list(xs), labels, fontsize=7, rotation=15)
     axes[1].set_ylabel("RMSE (deg)")
     axes[1].legend(fontsize=7)
@@ -197,6 +205,13 @@ def _comparison_figure(name: str, cases: list[TestEntry], base: Path) -> Path | 
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _joints_header(n: int) -> str:
+    """``q1 / q2`` (up to three joints), ``q1..q7`` past, ``per joint`` without a run."""
+    if n == 0:
+        return "per joint"
+    return " / ".join(f"q{j + 1}" for j in range(n)) if n <= 3 else f"q1..q{n}"
 
 
 def _first_signal(run: dict[str, Any]) -> str:

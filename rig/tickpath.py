@@ -9,8 +9,8 @@ H-bridges and motors), the plant steps, and the tick is **recorded**.
 The firmware's answers reach the record through the catalogue
 (firmware_link/catalogue.dbc): every signal of a firmware message with a
 ``TickField`` attribute names the record field it feeds (rig/recorder.py
-TICK_FIELDS), ``"q_d[0]"`` for element 0 of ``q_d``, ``"w"`` for a scalar
-field; ``TickDefault`` is its value before the first message (0 unless
+TICK_FIELDS, laid out for the device's joint count by ``tick_fields(n)``),
+``"q_d[0]"`` for element 0 of ``q_d``, ``"w"`` for a scalar field; ``TickDefault`` is its value before the first message (0 unless
 given). The value is the signal's physical one in SI units (a ``deg`` signal
 is recorded in rad); an integer field takes the raw integer. The decoders
 that write them are compiled from that layout when the path is built (the
@@ -39,7 +39,7 @@ from rig.errors import RigError
 from rig.estimator import OnlineEstimator
 from rig.faults import FaultSet
 from rig.protocol_monitor import ProtocolMonitor
-from rig.recorder import TICK_FIELDS, Recorder
+from rig.recorder import TickLayout, Recorder, tick_layout
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
 from virtual_device import VirtualDevice
@@ -69,6 +69,18 @@ class TickPathError(RigError, ValueError):
     """The catalogue's TickField attributes and the tick record disagree."""
 
 
+_DUTY = re.compile(r"duty([1-9][0-9]*)")
+
+
+def catalogue_joints(cat: Catalogue) -> int:
+    """The joint count a catalogue is for: its COMMAND's duty1..dutyN (one duty per joint)."""
+    found = sorted(int(m.group(1)) for s in cat[COMMAND].signals if (m := _DUTY.fullmatch(s.name)))
+    if not found or found != list(range(1, len(found) + 1)):
+        raise TickPathError(f"catalogue: COMMAND has duties {['duty%d' % j for j in found]}; expected "
+                            "duty1 .. dutyN, one per joint")
+    return len(found)
+
+
 def _float_literal(x: float) -> str:
     return repr(float(x))  # repr round-trips: the compiled constant is this float exactly
 
@@ -79,11 +91,17 @@ class AnswerLayout:
     ``slots[field]`` is the index of the field's first element in :attr:`TickPath.fw` (the
     firmware-fed part of the record, TICK_FIELDS order), ``routes[message]`` the
     (signal index, slot, factor, offset, integer) of each signal that feeds the record.
-    ``fields`` is the record's layout, (name, ROS 1 type, count) in wire order.
+    ``fields`` is the record's layout, (name, ROS 1 type, count) in wire order: by default that
+    of the catalogue's joint count (its COMMAND's duty1..dutyN), ``tick_layout(N)``.
     """
 
-    def __init__(self, cat: Catalogue, fields: Sequence[tuple[str, str, int]] = TICK_FIELDS) -> None:
-        self.fields = list(fields)
+    def __init__(self, cat: Catalogue,
+                 fields: Sequence[tuple[str, str, int]] | TickLayout | None = None) -> None:
+        lay = (fields if isinstance(fields, TickLayout) else tick_layout(catalogue_joints(cat)) if fields is None
+               else TickLayout(list(fields)))
+        self.fields = fields = lay.fields
+        #: the fields that are arrays in the record (every per-joint field, also of a 1-joint device)
+        self.arrays = arrays = lay.arrays
         kinds = {name: (t, n) for name, t, n in fields}
         fed: dict[tuple[str, int], str] = {}  # (field, element) -> "MESSAGE.signal"
         found: list[tuple[MessageCodec, int, SignalLayout, str, int]] = []
@@ -102,11 +120,11 @@ class AnswerLayout:
                         "tick record; name one of rig/recorder.py TICK_FIELDS (or add it there)")
                 field, element = m.group(1), int(m.group(2) or 0)
                 count = kinds[field][1]
-                if count > 1 and (m.group(2) is None or element >= count):
+                if field in arrays and (m.group(2) is None or element >= count):
                     raise TickPathError(f"catalogue: {where}: TickField {s.tick_field!r}: the record's "
                                         f"{field} has {count} elements; write {field}[0] .. "
                                         f"{field}[{count - 1}]")
-                if count == 1 and m.group(2) is not None:
+                if field not in arrays and m.group(2) is not None:
                     raise TickPathError(f"catalogue: {where}: TickField {s.tick_field!r}: {field} is a "
                                         f"scalar; write {field!r}")
                 if (field, element) in fed:
@@ -169,10 +187,13 @@ class AnswerLayout:
     def record_source(self, rate: int, args: str = ASSEMBLE_ARGS, prelude: Sequence[str] = ()) -> str:
         """Source of ``record(args)``: the tick's values in TICK_FIELDS order, to ``rec_tick``.
         ``prelude`` are statements that set the RIG_SOURCES names ``args`` lack."""
-        width: dict[str, int] = {}  # an argument that feeds one element is a scalar, else a sequence
+        # an argument that feeds one scalar field is a scalar, else a sequence (also one that feeds
+        # a per-joint field of a 1-joint device: an array of one)
+        feeds: dict[str, list[str]] = {}
         for name, _, n in self.fields:
             if name in RIG_SOURCES:
-                width[RIG_SOURCES[name]] = width.get(RIG_SOURCES[name], 0) + n
+                feeds.setdefault(RIG_SOURCES[name], []).append(name)
+        scalar = {arg: len(names) == 1 and names[0] not in self.arrays for arg, names in feeds.items()}
         used: dict[str, int] = {}
         items = []
         for name, _, n in self.fields:
@@ -184,7 +205,7 @@ class AnswerLayout:
                 arg = RIG_SOURCES[name]
                 first = used.get(arg, 0)
                 used[arg] = first + n
-                items.extend([arg] if width[arg] == 1 else [f"{arg}[{first + e}]" for e in range(n)])
+                items.extend([arg] if scalar[arg] else [f"{arg}[{first + e}]" for e in range(n)])
             else:
                 items.extend(f"fw[{self.slots[name] + e}]" for e in range(n))
         return (f"def record({args}):\n" + "".join(f"    {line}\n" for line in prelude)
@@ -202,7 +223,7 @@ class Answers:
     """
 
     def __init__(self, cat: Catalogue, rec_tick: Callable[[int, tuple[Any, ...]], None], tick_rate_hz: int,
-                 fields: Sequence[tuple[str, str, int]] = TICK_FIELDS) -> None:
+                 fields: Sequence[tuple[str, str, int]] | TickLayout | None = None) -> None:
         layout = AnswerLayout(cat, fields)
         self.layout = layout
         self.fw: list[Any] = list(layout.defaults)
@@ -238,7 +259,15 @@ class TickPath(Answers):
                  rec: Recorder, tick_rate_hz: int, period: int, estimator: OnlineEstimator | None,
                  faults: FaultSet | None, monitor: ProtocolMonitor | None, lockstep: bool) -> None:
         cat = link.catalogue
-        super().__init__(cat, rec.tick, tick_rate_hz)
+        n = len(device.joints)
+        if rec.n_joints != n:
+            raise TickPathError(f"the device has {n} joints, the recorder's tick record {rec.n_joints}; "
+                                f"make the Recorder with n_joints={n}")
+        cat_n = catalogue_joints(cat)
+        if cat_n != n:
+            raise TickPathError(f"the device has {n} joints, the catalogue's COMMAND {cat_n} duties; use "
+                                f"the catalogue for {n} joints")
+        super().__init__(cat, rec.tick, tick_rate_hz, rec.layout)
         layout = self.layout
         dt = self.dt
         self.monitor = monitor if monitor is not None else ProtocolMonitor(cat, period, 0, strict_ticks=False)
@@ -261,7 +290,6 @@ class TickPath(Answers):
 
         self.sensor_frame = sensor_frame
         joints = device.joints
-        n = len(joints)
         duties = {f: c for f, _, c in layout.fields}["duty"]
         if n != duties:
             raise TickPathError(f"the device has {n} joints, the tick record {duties} duties")

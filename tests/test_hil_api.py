@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.conditions import SIGNALS
+from rig.conditions import JOINT_STEMS, signals
 from rig.hil import Hil, HilAssertionError, HilResult, HilUsageError
 from rig.recorder import TICK_FIELDS
 from rig.report import TestEntry, write_html
@@ -148,7 +148,7 @@ def test_assert_holds_and_expect_use_the_condition_language(r: HilResult) -> Non
 
 @pytest.mark.firmware
 def test_every_logged_field_is_a_signal_with_a_unit(r: HilResult) -> None:
-    fields = {f for f, *_ in SIGNALS.values()} | {"q", "q_ref"}  # e1/e2 derive from both
+    fields = {f for f, *_ in signals(r.n_joints).values()} | {"q", "q_ref"}  # e1/e2 derive from both
     assert {name for name, *_ in TICK_FIELDS} <= fields
     assert r.signal("link_tx_frames")[-1] > 0 and set(np.unique(r.signal("enable1"))) <= {0.0, 1.0}
     with pytest.raises(HilUsageError, match="unknown signal 'torque'"):
@@ -170,7 +170,9 @@ def test_a_signal_the_firmware_does_not_send_at_the_runs_level_is_refused(r: Hil
 
 def test_the_api_reference_lists_every_signal_and_argument() -> None:
     doc = (ROOT / "docs" / "hil-api.md").read_text()
-    missing = [s for s in SIGNALS if f"`{s}`" not in doc]
+    # a per-joint signal is listed as `q{j}`, j = 1..N; the others by name
+    names = [s for s in signals(1) if s[:-1] not in JOINT_STEMS] + [f"{stem}{{j}}" for stem in JOINT_STEMS]
+    missing = [s for s in names if f"`{s}`" not in doc]
     assert not missing, f"docs/hil-api.md does not list {missing}"
     import inspect
 
