@@ -23,6 +23,7 @@ Rules (docs/protocol.md, "What the rig checks"):
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -63,9 +64,22 @@ class ProtocolMonitor:
         self.duty_raw_max = round(1.0 / cmd.scale("duty1", 1))
         # COMMAND's fields by position: state, duty1..dutyN, enable1..enableN, faults (any joint count)
         names = [sig.name for sig in cmd.signals]
+        n = sum(1 for name in names if re.fullmatch(r"duty[0-9]+", name))
         self._state_at, self._faults_at = names.index("state"), names.index("faults")
-        self._duty_at = [i for i, n in enumerate(names) if n.startswith("duty")]
-        self._enable_at = [i for i, n in enumerate(names) if n.startswith("enable")]
+        d0, e0 = names.index("duty1"), names.index("enable1")
+        if names[d0:d0 + n] != [f"duty{j + 1}" for j in range(n)] or \
+                names[e0:e0 + n] != [f"enable{j + 1}" for j in range(n)]:
+            raise ValueError("catalogue: COMMAND's duty1..dutyN and enable1..enableN must each be in order, "
+                             "one per joint")
+        self._duties = slice(d0, d0 + n)
+        # straight-line over the joints (the 1 kHz path): (state, faults, a duty out of range?,
+        # a bridge enabled?) of a decoded COMMAND
+        top = self.duty_raw_max
+        ns: dict[str, Any] = {}
+        exec(f"def fields(c):\n    return int(c[{self._state_at}]), int(c[{self._faults_at}]), "
+             f"({' or '.join(f'abs(c[{d0 + j}]) > {top}' for j in range(n))}), "
+             f"bool({' or '.join(f'c[{e0 + j}]' for j in range(n))})\n", ns)
+        self._fields: Callable[[tuple[float, ...]], tuple[int, int, bool, bool]] = ns["fields"]
         self.states = {v: k for k, v in cat.choices("COMMAND", "state").items()}
         self.cmd_id = cmd.frame_id
         self.tref_id = cat["TELEM_REF"].frame_id
@@ -124,10 +138,9 @@ class ProtocolMonitor:
         Checks the fields and the answer sequence; the loop checks the echo (it knows
         which tick is owed) and calls :meth:`echo_violation`.
         """
-        state, faults = int(c[self._state_at]), int(c[self._faults_at])
-        duties = [c[i] for i in self._duty_at]
-        top = self.duty_raw_max
-        if any(abs(d) > top for d in duties):
+        state, faults, over, enabled = self._fields(c)
+        if over:
+            duties, top = c[self._duties], self.duty_raw_max
             self.violation(tick, "duty_range", f"COMMAND({answered}) duty "
                                                f"{' / '.join(f'{d / top:g}' for d in duties)} outside [-1, 1]")
         if state not in self.states:
@@ -136,7 +149,7 @@ class ProtocolMonitor:
         if faults & ~DEFINED_FAULT_BITS:
             self.violation(tick, "fault_bits", f"COMMAND({answered}) faults {faults:#06x}: bits "
                                                f"{faults & ~DEFINED_FAULT_BITS:#06x} are not defined")
-        if state != STATE_RUN and any(c[i] for i in self._enable_at):
+        if enabled and state != STATE_RUN:
             self.violation(tick, "enable_not_run", f"COMMAND({answered}) enables a bridge in state "
                                                    f"{self.states.get(state, state)}")
         group = tuple(self._group)
@@ -153,8 +166,8 @@ class ProtocolMonitor:
     def safe_report(self, c: tuple[float, ...], answered: int) -> bool:
         """A repeat of the last answered tick is legitimate when it reports the safe state
         (a wall-clock watchdog tripped between ticks: docs/protocol.md)."""
-        return (answered == self.last_answered and int(c[self._state_at]) == STATE_SAFE
-                and not any(c[i] for i in self._enable_at))
+        state, _, _, enabled = self._fields(c)
+        return answered == self.last_answered and state == STATE_SAFE and not enabled
 
     def echo_violation(self, tick: int, detail: str) -> None:
         self.violation(tick, "tick_echo", detail)
