@@ -82,7 +82,7 @@ def signals(n_joints: int | None = None) -> dict[str, Spec]:
             elif col == "adc_cur":
                 out.update({f"{name}{j + 1}": (fld, n + j, scale, unit) for j in range(n)})
             else:
-                out[name] = (fld, col, scale, unit)
+                out[name] = (fld, col if isinstance(col, int) else None, scale, unit)
         _SIGNALS[n] = out
     return _SIGNALS[n]
 

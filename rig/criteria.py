@@ -23,8 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from rig.recorder import ticks_joints
-
 from rig.conditions import (
     Condition,
     ConditionError,
@@ -34,6 +32,7 @@ from rig.conditions import (
     signal_array,
     signal_spec,
 )
+from rig.recorder import ticks_joints
 
 
 class CriterionError(ValueError):
@@ -125,7 +124,8 @@ def _window(text: str) -> tuple[float, float | None]:
     return lo, hi
 
 
-def parse_criterion(table: dict[str, Any], index: int, n_faults: int, n_joints: int | None = None) -> Criterion:
+def parse_criterion(table: dict[str, Any], index: int, n_faults: int,
+                    n_joints: int | None = None) -> Criterion:
     """Build a criterion from its scenario table, over the signals of a device with ``n_joints``
     joints (default: the default device's); CriterionError names the key."""
     name = table.get("name", f"criterion {index}")

@@ -59,15 +59,16 @@ def joint_labels(log: Log) -> list[str]:
     return [f"q{j + 1}" if names == generic else f"q{j + 1} {name}" for j, name in enumerate(names)]
 
 
-def _panels(n: int, figsize_one_column: tuple[float, float], row_height: float = 2.0) -> tuple[Figure, list[Axes]]:
+def _panels(n: int, figsize_one_column: tuple[float, float],
+            row_height: float = 2.0) -> tuple[Figure, list[Axes]]:
     """``n`` panels over a shared time axis: one column up to four panels (the orthosis' figures
     as they were), else two columns; the panels in reading order, unused cells hidden."""
     if n <= 4:
         fig, grid = plt.subplots(n, 1, figsize=figsize_one_column, sharex=True, squeeze=False)
         return fig, [row[0] for row in grid]
     rows = (n + 1) // 2
-    fig, grid = plt.subplots(rows, 2, figsize=(14, max(figsize_one_column[1], row_height * rows)), sharex=True,
-                             squeeze=False)
+    height = max(figsize_one_column[1], row_height * rows)
+    fig, grid = plt.subplots(rows, 2, figsize=(14, height), sharex=True, squeeze=False)
     axes = [ax for row in grid for ax in row]
     for ax in axes[n:]:
         ax.set_visible(False)

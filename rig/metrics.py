@@ -9,6 +9,9 @@ Chattering of the duty u (per joint), at the tick dt:
     total variation per second  TV = sum |u[k+1] - u[k]| / T
     RMS of du/dt                 sqrt(mean(((u[k+1] - u[k]) / dt)^2))
     HF power fraction            share of the power of (u - mean u) above 10 Hz
+
+Every per-joint metric is a list with one value per joint of the run's device, in joint order
+(joint j at index j-1), for any joint count: the tick array's columns say how many.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ def chattering(u: np.ndarray, dt: float, cutoff_hz: float = HF_CUTOFF_HZ) -> dic
 
 
 def compute_metrics(ticks: np.ndarray, dt: float) -> dict[str, Any]:
-    """Every metric of a run from its tick array (rig.recorder.TICK_DTYPE)."""
+    """Every metric of a run from its tick array (any joint count: rig.recorder.tick_layout(n).dtype)."""
     if len(ticks) == 0:
         return {"rmse_deg": None, "max_err_deg": None, "energy_j": None}
     out: dict[str, Any] = {}

@@ -141,8 +141,8 @@ class ProtocolMonitor:
         state, faults, over, enabled = self._fields(c)
         if over:
             duties, top = c[self._duties], self.duty_raw_max
-            self.violation(tick, "duty_range", f"COMMAND({answered}) duty "
-                                               f"{' / '.join(f'{d / top:g}' for d in duties)} outside [-1, 1]")
+            shown = " / ".join(f"{d / top:g}" for d in duties)
+            self.violation(tick, "duty_range", f"COMMAND({answered}) duty {shown} outside [-1, 1]")
         if state not in self.states:
             self.violation(tick, "state", f"COMMAND({answered}) state {state} (defined: "
                                           f"{', '.join(f'{v} {k}' for v, k in sorted(self.states.items()))})")

@@ -154,7 +154,8 @@ def layout_from_schema(schema: bytes) -> TickLayout | None:
         lines = schema.decode("ascii").split("\n")
     except UnicodeDecodeError:
         lines = []
-    fields, arrays = [], set()
+    fields: list[tuple[str, str, int]] = []
+    arrays: set[str] = set()
     for line in lines:
         m = _SCHEMA_LINE.fullmatch(line)
         if m is None:
@@ -536,10 +537,10 @@ class Log:
 
 def ticks_joints(ticks: np.ndarray) -> int:
     """The joint count of a tick array: the elements of its ``q`` field."""
-    fields = ticks.dtype.fields or {}
-    if "q" not in fields:
+    kinds: Any = ticks.dtype.fields or {}
+    if "q" not in kinds:
         raise ValueError("the tick array has no field q: not a tick record of this rig")
-    shape = fields["q"][0].shape
+    shape = kinds["q"][0].shape
     return int(shape[0]) if shape else 1
 
 

@@ -7,24 +7,29 @@ has arrived by the tick), **actuate** (the command in force drives the
 H-bridges and motors), the plant steps, and the tick is **recorded**.
 
 The firmware's answers reach the record through the catalogue
-(firmware_link/catalogue.dbc): every signal of a firmware message with a
-``TickField`` attribute names the record field it feeds (rig/recorder.py
-TICK_FIELDS, laid out for the device's joint count by ``tick_fields(n)``),
-``"q_d[0]"`` for element 0 of ``q_d``, ``"w"`` for a scalar field; ``TickDefault`` is its value before the first message (0 unless
-given). The value is the signal's physical one in SI units (a ``deg`` signal
-is recorded in rad); an integer field takes the raw integer. The decoders
-that write them are compiled from that layout when the path is built (the
-technique of firmware_link/catalogue.py's codecs: straight-line code, no
-per-signal loop on the 1 kHz path). COMMAND's signals apply when the command
-does (the loop decides when: lockstep after the latency, real time the newest
-on arrival); a telemetry message's signals apply as it is read, and its
-``tick`` signal, if it has one, goes to the protocol monitor.
+(firmware_link/catalogue.dbc, or the one generated for the device's joint
+count): every signal of a firmware message with a ``TickField`` attribute
+names the record field it feeds (rig/recorder.py ``tick_fields(n)``, the
+record laid out for the device's N joints), ``"q_d[0]"`` for element 0 of
+``q_d``, ``"w"`` for a scalar field; ``TickDefault`` is its value before the
+first message (0 unless given). The value is the signal's physical one in SI
+units (a ``deg`` signal is recorded in rad); an integer field takes the raw
+integer. The decoders that write them are compiled from that layout when the
+path is built (the technique of firmware_link/catalogue.py's codecs:
+straight-line code, no per-signal loop on the 1 kHz path). COMMAND's signals
+apply when the command does (the loop decides when: lockstep after the
+latency, real time the newest on arrival); a telemetry message's signals
+apply as it is read, and its ``tick`` signal, if it has one, goes to the
+protocol monitor.
+
+The joint count is the device's (``len(device.joints)``): the recorder, the
+catalogue and the device must agree on it, or the path refuses in one line.
 
 Recording a new telemetry signal is therefore an edit of the DBC (the signal,
 its ``TickField``) and ``make -C firmware gen`` for the firmware that sends
-it, plus a TICK_FIELDS line when the signal feeds a new column. The path
-refuses, with one line naming the signal or field, a catalogue and a record
-that disagree.
+it, plus a line of rig/recorder.py's field template when the signal feeds a
+new column. The path refuses, with one line naming the signal or field, a
+catalogue and a record that disagree.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from rig.errors import RigError
 from rig.estimator import OnlineEstimator
 from rig.faults import FaultSet
 from rig.protocol_monitor import ProtocolMonitor
-from rig.recorder import TickLayout, Recorder, tick_layout
+from rig.recorder import Recorder, TickLayout, tick_layout
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
 from virtual_device import VirtualDevice
@@ -51,7 +56,7 @@ TO_SI = {"deg": DEG2RAD}
 #: the message that carries the command (the loops check its tick_echo)
 COMMAND = "COMMAND"
 #: record fields the rig fills itself -> the argument of :meth:`TickPath.record` they come from;
-#: fields that share an argument take its elements in TICK_FIELDS order
+#: fields that share an argument take its elements in the record's field order
 RIG_SOURCES = {
     "tick": "k", "t": "t", "q": "q", "dq": "dq", "q_ref": "r", "tau_motor": "tau", "tau_ext": "te",
     "tau_friction": "tf", "ee": "ee", "current": "i", "voltage": "v", "adc": "adc",
@@ -76,7 +81,7 @@ def catalogue_joints(cat: Catalogue) -> int:
     """The joint count a catalogue is for: its COMMAND's duty1..dutyN (one duty per joint)."""
     found = sorted(int(m.group(1)) for s in cat[COMMAND].signals if (m := _DUTY.fullmatch(s.name)))
     if not found or found != list(range(1, len(found) + 1)):
-        raise TickPathError(f"catalogue: COMMAND has duties {['duty%d' % j for j in found]}; expected "
+        raise TickPathError(f"catalogue: COMMAND has duties {[f'duty{j}' for j in found]}; expected "
                             "duty1 .. dutyN, one per joint")
     return len(found)
 
@@ -89,7 +94,7 @@ class AnswerLayout:
     """Where each firmware signal goes in the record: the firmware-fed fields' slots.
 
     ``slots[field]`` is the index of the field's first element in :attr:`TickPath.fw` (the
-    firmware-fed part of the record, TICK_FIELDS order), ``routes[message]`` the
+    firmware-fed part of the record, in the record's field order), ``routes[message]`` the
     (signal index, slot, factor, offset, integer) of each signal that feeds the record.
     ``fields`` is the record's layout, (name, ROS 1 type, count) in wire order: by default that
     of the catalogue's joint count (its COMMAND's duty1..dutyN), ``tick_layout(N)``.
@@ -97,8 +102,10 @@ class AnswerLayout:
 
     def __init__(self, cat: Catalogue,
                  fields: Sequence[tuple[str, str, int]] | TickLayout | None = None) -> None:
-        lay = (fields if isinstance(fields, TickLayout) else tick_layout(catalogue_joints(cat)) if fields is None
-               else TickLayout(list(fields)))
+        if isinstance(fields, TickLayout):
+            lay = fields
+        else:
+            lay = tick_layout(catalogue_joints(cat)) if fields is None else TickLayout(list(fields))
         self.fields = fields = lay.fields
         #: the fields that are arrays in the record (every per-joint field, also of a 1-joint device)
         self.arrays = arrays = lay.arrays
@@ -117,7 +124,7 @@ class AnswerLayout:
                 if m is None or m.group(1) not in kinds or m.group(1) in (*RIG_SOURCES, CMD_TICK):
                     raise TickPathError(
                         f"catalogue: {where}: TickField {s.tick_field!r} is not a firmware-fed field of the "
-                        "tick record; name one of rig/recorder.py TICK_FIELDS (or add it there)")
+                        "tick record; name one of rig/recorder.py tick_fields (or add it to its template)")
                 field, element = m.group(1), int(m.group(2) or 0)
                 count = kinds[field][1]
                 if field in arrays and (m.group(2) is None or element >= count):
@@ -185,12 +192,12 @@ class AnswerLayout:
         return "\n".join(lines) + "\n"
 
     def record_source(self, rate: int, args: str = ASSEMBLE_ARGS, prelude: Sequence[str] = ()) -> str:
-        """Source of ``record(args)``: the tick's values in TICK_FIELDS order, to ``rec_tick``.
+        """Source of ``record(args)``: the tick's values in the record's field order, to ``rec_tick``.
         ``prelude`` are statements that set the RIG_SOURCES names ``args`` lack."""
         # an argument that feeds one scalar field is a scalar, else a sequence (also one that feeds
         # a per-joint field of a 1-joint device: an array of one)
         feeds: dict[str, list[str]] = {}
-        for name, _, n in self.fields:
+        for name, _, _ in self.fields:
             if name in RIG_SOURCES:
                 feeds.setdefault(RIG_SOURCES[name], []).append(name)
         scalar = {arg: len(names) == 1 and names[0] not in self.arrays for arg, names in feeds.items()}

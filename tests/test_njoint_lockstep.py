@@ -145,8 +145,8 @@ class StandInLink(StreamLink):
         return out
 
 
-def _run(tmp_path: Path, n: int, ticks: int, faults: list[str] = ()) -> tuple[Any, StandInLink, ProtocolMonitor,
-                                                                           FaultSet]:
+def _run(tmp_path: Path, n: int, ticks: int,
+         faults: tuple[str, ...] = ()) -> tuple[Any, StandInLink, ProtocolMonitor, FaultSet]:
     cat = catalogue_for_joints(n)
     link = StandInLink(cat)
     device, plant = _Device(n), _Plant(n)
@@ -189,7 +189,7 @@ def test_the_loop_holds_every_joint_of_an_n_joint_device(tmp_path: Path, n: int)
 def test_a_fault_on_the_last_joint_acts_on_that_joint_alone(tmp_path: Path, n: int) -> None:
     """pot{N} open at 0.5 s: its counts go to 0, the stand-in reads the joint at -102 deg and
     drives it away; every other joint stays at its target."""
-    lg, _, mon, fs = _run(tmp_path, n, 1500, [f"pot{n}:open@0.5s"])
+    lg, _, mon, fs = _run(tmp_path, n, 1500, (f"pot{n}:open@0.5s",))
     tk = lg.ticks
     after = tk["t"] >= 0.5
     assert fs.onset == [0.5]
@@ -222,9 +222,9 @@ def test_a_recorder_catalogue_or_device_of_another_joint_count_is_refused(tmp_pa
         finally:
             rec.close()
 
-    with pytest.raises(TickPathError, match=r"^the device has 3 joints, the recorder's tick record 2; make the "
-                                            r"Recorder with n_joints=3$"):
+    with pytest.raises(TickPathError, match=r"^the device has 3 joints, the recorder's tick record 2; "
+                                            r"make the Recorder with n_joints=3$"):
         path(2, 3, 3)
-    with pytest.raises(TickPathError, match=r"^the device has 3 joints, the catalogue's COMMAND 2 duties; use the "
-                                            r"catalogue for 3 joints$"):
+    with pytest.raises(TickPathError, match=r"^the device has 3 joints, the catalogue's COMMAND 2 duties; "
+                                            r"use the catalogue for 3 joints$"):
         path(3, 2, 3)

@@ -111,7 +111,8 @@ def n(request: pytest.FixtureRequest) -> int:
 def test_the_orthosis_layout_is_unchanged() -> None:
     assert tick_fields(2) == ORTHOSIS_FIELDS == TICK_FIELDS
     assert tick_layout(2).schema == TICK_SCHEMA
-    assert b"float64[2] q\n" in TICK_SCHEMA and b"uint16[4] adc\n" in TICK_SCHEMA and b"\nfloat64 w\n" in TICK_SCHEMA
+    for line in (b"float64[2] q\n", b"uint16[4] adc\n", b"\nfloat64 w\n"):
+        assert line in TICK_SCHEMA
 
 
 def test_per_joint_fields_have_n_elements_and_the_adc_two_n(n: int) -> None:
@@ -151,8 +152,9 @@ def test_the_log_reads_back_in_its_own_layout(tmp_path: Path, n: int) -> None:
     for k in (0, 123, TICKS - 1):
         cols = _columns(n, k)
         row = lg.ticks[k]
-        for name, _, count in tick_fields(n):
-            assert np.allclose(np.atleast_1d(row[name]).astype(float), np.atleast_1d(cols[name]).astype(float)), name
+        for name, _, _ in tick_fields(n):
+            got, want = np.atleast_1d(row[name]).astype(float), np.atleast_1d(cols[name]).astype(float)
+            assert np.allclose(got, want), name
 
 
 def test_a_log_without_a_profile_names_its_joints_by_number(tmp_path: Path) -> None:
@@ -212,8 +214,9 @@ def test_the_signals_are_the_devices(tmp_path: Path, n: int) -> None:
 def test_a_condition_names_only_the_devices_joints(n: int) -> None:
     c = parse_condition(f"|q{n}| > 10deg", n)
     assert c.signal == f"q{n}" and c.value == 10.0
-    with pytest.raises(ConditionError, match=rf"^condition '\|q{n + 1}\| > 10deg': unknown signal 'q{n + 1}': "
-                                             rf"the device has {n} joints?: its q signals? (is|are) q1"):
+    with pytest.raises(ConditionError, match=rf"^condition '\|q{n + 1}\| > 10deg': unknown signal "
+                                             rf"'q{n + 1}': the device has {n} joints?: "
+                                             r"its q signals? (is|are) q1"):
         parse_condition(f"|q{n + 1}| > 10deg", n)
 
 
@@ -263,8 +266,8 @@ def test_the_targets_are_the_devices(n: int) -> None:
     names = targets(n)
     for stem in ("pot", "cur", "bridge", "motor", "joint"):
         assert f"{stem}{n}" in names and f"{stem}{n + 1}" not in names
-        f = parse_fault(f"{stem}{n}:{'open' if stem in ('pot', 'cur', 'motor') else 'fault' if stem == 'bridge' else 'locked'}",
-                        n_joints=n)
+        kind = {"bridge": "fault", "joint": "locked"}.get(stem, "open")
+        f = parse_fault(f"{stem}{n}:{kind}", n_joints=n)
         assert f.index == n - 1
         with pytest.raises(FaultError, match=rf"unknown target '{stem}{n + 1}': the device has {n} joint"):
             parse_fault(f"{stem}{n + 1}:open", n_joints=n)
@@ -317,7 +320,14 @@ def _visible(fig: Any) -> list[Any]:
 def test_the_figures_have_a_panel_per_joint(tmp_path: Path, n: int) -> None:
     import matplotlib.pyplot as plt
 
-    from rig.figures import adc_figure, angles_figure, currents_figure, duty_figure, patient_figure, write_figures
+    from rig.figures import (
+        adc_figure,
+        angles_figure,
+        currents_figure,
+        duty_figure,
+        patient_figure,
+        write_figures,
+    )
 
     lg = read_log(write_synthetic(tmp_path / "run.mcap", n))
     fig = angles_figure(lg, "t")
@@ -356,7 +366,8 @@ def test_the_hil_result_reads_n_joints(tmp_path: Path, n: int) -> None:
     assert np.allclose(r.signal(f"|e{n}|"), _offset_deg(n - 1))
     rmse = r.assert_rmse(max_deg=10.0)  # every joint by default
     assert rmse == pytest.approx([_offset_deg(j) for j in range(n)])
-    with pytest.raises(HilAssertionError, match=rf"RMSE of q{n} against q_ref is {_offset_deg(n - 1):.3f} deg"):
+    rms_text = f"{_offset_deg(n - 1):.3f}"
+    with pytest.raises(HilAssertionError, match=rf"RMSE of q{n} against q_ref is {rms_text} deg"):
         r.assert_rmse(max_deg=_offset_deg(n - 1) - 0.01, joints=(n,))
     with pytest.raises(HilUsageError, match=rf"joints=\({n + 1},\): the device has joint"):
         r.assert_rmse(max_deg=1.0, joints=(n + 1,))
