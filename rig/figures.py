@@ -104,7 +104,8 @@ def angles_figure(log: Log, title: str = "") -> Figure:
     for j in range(n):
         axes[n].plot(t, err[:, j], label=f"e{j + 1}")
     axes[n].set_ylabel("error (deg)")
-    axes[n].set_xlabel("simulated time (s)")
+    for ax in axes[n - 1 if n + 1 > 4 else n:]:  # two columns: each column's bottom panel
+        ax.set_xlabel("simulated time (s)")
     axes[n].legend(fontsize=8, ncol=1 if n <= 2 else 2)
     axes[n].grid(alpha=0.3)
     fig.suptitle(f"{title} — joint angles (red: firmware in safe state)")
@@ -138,9 +139,10 @@ def currents_figure(log: Log, title: str = "") -> Figure:
         axes[j][0].plot(t, tk["current"][:, j] * 1000, lw=0.6)
         axes[j][0].set_ylabel(f"I{j + 1} (mA)")
         axes[j][1].plot(t, tk["tau_motor"][:, j] * 1000, lw=0.6, label="motor")
-        axes[j][1].plot(t, tk["tau_ext"][:, j] * 1000, lw=1.0, label="phantom (J^T f)")
+        ext = "phantom (J^T f)" if n <= 2 else "fixtures (J^T f)"
+        axes[j][1].plot(t, tk["tau_ext"][:, j] * 1000, lw=1.0, label=ext)
         axes[j][1].plot(t, tk["tau_friction"][:, j] * 1000, lw=0.6, alpha=0.7, label="gearbox friction")
-        axes[j][1].set_ylabel(f"joint {j + 1} torque (mN.m)")
+        axes[j][1].set_ylabel(f"joint {j + 1} torque (mN.m)" if n <= 2 else f"tau{j + 1} (mN.m)")
         if n > 2:
             axes[j][0].set_title(labels[j], fontsize=8, loc="left")
         for ax in axes[j]:
