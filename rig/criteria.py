@@ -61,7 +61,10 @@ class StatCriterion:
                            f"({len(t)} ticks): nothing was checked after {end_s:g} s; shorten the window "
                            "or run longer (duration)"}
         sel = (t >= lo) & (t <= (hi if hi is not None else np.inf))
-        x = signal_array(ticks, self.signal)[sel]
+        try:
+            x = signal_array(ticks, self.signal)[sel]
+        except ConditionError as err:  # a signal the run's device does not have: nothing was checked
+            return {"name": self.name, "value": None, "passed": False, "why": str(err)}
         if self.absolute:
             x = np.abs(x)
         if len(x) == 0:
@@ -85,8 +88,11 @@ class ReactionCriterion:
     within: float  # s
 
     def evaluate(self, ticks: np.ndarray, onsets: list[float | None], end_s: float) -> dict[str, Any]:
-        ms = measure_reaction(ticks, self.after, self.expect, onsets)
         base = {"name": self.name, "deadline_ms": self.within * 1e3}
+        try:
+            ms = measure_reaction(ticks, self.after, self.expect, onsets)
+        except ConditionError as err:  # a signal the run's device does not have: nothing was checked
+            return base | {"value": None, "passed": False, "why": str(err)}
         if ms is None:
             return base | {"value": None, "passed": False, "why": "the trigger or the reaction never came"}
         return base | {"value": ms, "unit": "ms", "passed": ms <= self.within * 1e3 + 1e-9}

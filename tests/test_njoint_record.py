@@ -377,3 +377,14 @@ def test_the_hil_result_reads_n_joints(tmp_path: Path, n: int) -> None:
         r.assert_holds(f"q{n + 1} > 0")
     r.assert_max(f"|q{n}|", below="12deg")
     assert r.checks[-1].unit == "deg"
+
+
+def test_a_criterion_on_a_joint_the_record_lacks_fails_saying_so(tmp_path: Path) -> None:
+    """Parsed for 3 joints, judged on a 1-joint record: failed with the reason, not a crash
+    after the run."""
+    tk = read_log(write_synthetic(tmp_path / "run.mcap", 1)).ticks
+    for table, faults in (({"name": "c", "max": "|q3|", "below": 1.0}, 0),
+                          ({"name": "c", "after": "fault 0", "expect": "|q3| >= 0deg", "within": "1ms"}, 1)):
+        got = parse_criterion(table, 0, faults, 3).evaluate(tk, [0.1], TICKS / RATE)
+        assert not got["passed"] and got["value"] is None
+        assert got["why"] == "unknown signal 'q3': the device has 1 joint: its q signal is q1"
