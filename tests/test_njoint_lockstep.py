@@ -23,6 +23,7 @@ import pytest
 from firmware_link.catalogue import Catalogue, catalogue_for_joints
 from firmware_link.framing import FrameDecoder, encode_frame
 from firmware_link.links import StreamLink
+from rig.criteria import parse_criterion
 from rig.faults import FaultSet, parse_fault, when_signals
 from rig.lockstep import run_lockstep
 from rig.protocol_monitor import ProtocolMonitor
@@ -228,3 +229,114 @@ def test_a_recorder_catalogue_or_device_of_another_joint_count_is_refused(tmp_pa
     with pytest.raises(TickPathError, match=r"^the device has 3 joints, the catalogue's COMMAND 2 duties; "
                                             r"use the catalogue for 3 joints$"):
         path(3, 2, 3)
+
+
+# -- the 3-joint firmware core (make -C firmware NJ=3) in the loop -------------------------------------
+#: the firmware's default device model (firmware/core/fw.c set_defaults): pot 300 deg over 4096
+#: counts about 2048, current sensor 66 mV/A on 3.3 V over 4096 counts, motor R 16 ohm, k_t 0.435
+#: N.m/A and k_e 0.787 V s/rad at the output, inertia 2.3e-3 kg m^2
+FW_DEG_PER_COUNT = 300.0 / 4096.0
+FW_AMPS_PER_COUNT = (3.3 / 4096.0) / 0.066
+FW_R, FW_KT, FW_KE, FW_J = 16.0, 0.435, 0.787, 2.3e-3
+
+
+class _FwMotor:
+    def __init__(self) -> None:
+        self.current = 0.0
+
+    def step(self, v: float, coast: bool, dq: float) -> float:
+        self.current = 0.0 if coast else (v - FW_KE * dq) / FW_R
+        return FW_KT * self.current
+
+
+class _FwJoint:
+    def __init__(self) -> None:
+        self.motor, self.bridge = _FwMotor(), _Bridge()
+
+
+class _FwDevice(_Device):
+    """Joints the firmware's default model describes, sampled through its default sensors."""
+
+    def __init__(self, n: int) -> None:
+        self.joints = [_FwJoint() for _ in range(n)]  # type: ignore[misc]
+
+    def sample(self, q: tuple[float, ...]) -> tuple[int, ...]:
+        pots = tuple(max(0, min(4095, round(2048 + math.degrees(x) / FW_DEG_PER_COUNT))) for x in q)
+        return pots + tuple(max(0, min(4095, round(2048 + j.motor.current / FW_AMPS_PER_COUNT)))
+                            for j in self.joints)
+
+
+class _FwPlant(_Plant):
+    def __init__(self, q0_deg: list[float]) -> None:
+        super().__init__(len(q0_deg))
+        self.q = tuple(math.radians(x) for x in q0_deg)
+
+    def step(self, tau: tuple[float, ...]) -> None:
+        dq = tuple(w + DT * t / FW_J for w, t in zip(self.dq, tau, strict=True))
+        self.q = tuple(x + DT * w for x, w in zip(self.q, dq, strict=True))
+        self.dq = dq
+
+
+def _run_core(tmp_path: Path, q0: list[float], ticks: int,
+              faults: tuple[str, ...] = ()) -> tuple[np.ndarray, ProtocolMonitor, FaultSet]:
+    """The n-joint core (libfwcore.so of make NJ=n) in the lockstep loop, PID holding q_d = 0."""
+    from firmware_link.inproc import InprocLink
+    from rig.conform.session import Session
+    from tests.fwcore import build_nj
+
+    n = len(q0)
+    cat = catalogue_for_joints(n)
+    link = InprocLink(build_nj(n) / "libfwcore.so", cat)
+    ack = Session(link, cat).configure({}, waypoints=(), base=False, level=0)
+    assert ack is not None and ack["result"] == 0, ack
+    device, plant = _FwDevice(n), _FwPlant(q0)
+    fs = FaultSet([parse_fault(f, n_joints=n) for f in faults], seed=5)
+    fs.bind(device, plant, None)
+    mon = ProtocolMonitor(cat, 1, 0, strict_ticks=True)
+    rec = Recorder(tmp_path / "run.mcap", {"format": LOG_FORMAT, "tick_rate_hz": RATE, "controller": "PID"},
+                   n_joints=n)
+    try:
+        run_lockstep(link=link, plant=plant, device=device, traj=_Traj(n), rec=rec, proc=None, n_ticks=ticks,
+                     tick_rate_hz=RATE, period=1, latency=1, command_timeout=0.1, faults=fs, monitor=mon)
+    finally:
+        rec.close()
+        link.close()
+    return read_log(rec.path).ticks, mon, fs
+
+
+@pytest.mark.firmware
+def test_the_3_joint_firmware_core_holds_each_joint_it_is_sent(tmp_path: Path) -> None:
+    """Each joint, started at its own angle, is brought back by its own duty; the record has the
+    firmware's 3 duties, its s_j = q_j - q_d,j and no protocol violation."""
+    q0 = [6.0, -9.0, 12.0]
+    tk, mon, _ = _run_core(tmp_path, q0, 2000)
+    assert mon.count == 0, mon.describe()
+    assert len(tk) == 2000 and np.all(tk["fw_state"][1:] == 1) and np.all(tk["fw_faults"] == 0)
+    q = np.degrees(tk["q"])
+    assert np.all(np.abs(q[-1]) < 0.5), q[-1]  # every joint back at q_d = 0 from its own start
+    # in the first 50 ms each duty pushes its own joint back: the sign opposite to that joint's start
+    early = tk["duty"][2:50]
+    assert np.all(np.sign(early.mean(axis=0)) == -np.sign(q0)), early.mean(axis=0)
+    # TELEM_CTRL's s_j is the PID's error q_j - q_d,j of the angle SENSOR(k) carried, joint by joint
+    # (q_d = 0): within half a pot count (0.037 deg) and s's wire resolution
+    k = np.arange(10, 2000)
+    assert np.allclose(np.degrees(tk["s"][k]), q[k], atol=0.045)
+
+
+@pytest.mark.firmware
+def test_pot3_open_on_the_3_joint_firmware_is_its_sr1(tmp_path: Path) -> None:
+    """pot3:open (a target the orthosis does not have) reaches the 3-joint core as joint 3's
+    counts at 0: SR-1 makes it safe with its POT3 bit, within the debounce's 3 samples; the
+    scenario language judges it on the 3-joint record."""
+    from firmware_link.devicecat import fault_names
+
+    tk, mon, fs = _run_core(tmp_path, [2.0, -2.0, 3.0], 600, ("pot3:open@0.3s",))
+    assert fs.onset == [0.3] and mon.count == 0
+    pot3 = 1 << fault_names(3).index("POT3")
+    safe = np.flatnonzero(tk["fw_state"] == 2)
+    assert len(safe) and np.all(tk["fw_faults"][safe] == pot3)
+    assert np.all(tk["enable"][safe] == 0) and np.all(tk["duty"][safe] == 0)
+    c = parse_criterion({"name": "SR-1 on joint 3", "after": "fault 0", "expect": "fw_state == SAFE",
+                         "within": "5ms"}, 0, 1, 3)
+    got = c.evaluate(tk, fs.onset, len(tk) / RATE)
+    assert got["passed"] and 2.0 <= got["value"] <= 5.0, got  # 3 samples, applied a tick later
