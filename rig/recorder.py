@@ -125,11 +125,6 @@ class TickLayout:
         self.schema = "\n".join(f"{t}[{c}] {name}" if name in self.arrays else f"{t} {name}"
                                  for name, t, c in self.fields).encode()
 
-    @property
-    def values(self) -> int:
-        """The values of one tick (``Recorder.tick``'s tuple length)."""
-        return sum(c for _, _, c in self.fields)
-
 
 _LAYOUTS: dict[int, TickLayout] = {}
 _SCHEMAS: dict[bytes, TickLayout | None] = {}
@@ -138,9 +133,10 @@ _SCHEMA_LINE = re.compile(r"(uint8|uint16|uint32|int32|float64)(?:\[([0-9]{1,6})
 
 def tick_layout(n_joints: int) -> TickLayout:
     """The record layout of a device with ``n_joints`` joints (cached)."""
-    lay = _LAYOUTS.get(n_joints)
+    n = _check_joints(n_joints)
+    lay = _LAYOUTS.get(n)
     if lay is None:
-        lay = _LAYOUTS[n_joints] = TickLayout(tick_fields(n_joints), n_joints)
+        lay = _LAYOUTS[n] = TickLayout(tick_fields(n), n)
     return lay
 
 
