@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from virtual_device.profile import Profile
+from virtual_device.profile import Profile, ProfileError
 
 Vec3 = tuple[float, float, float]
 
@@ -254,7 +254,13 @@ def head_centre(profile: Profile) -> Vec3:
 
 
 def build_fixture(kind: str, params: dict[str, Any], profile: Profile, seed: int, dt: float) -> Fixture:
-    """One fixture from a scenario's table (rig/scenario.py FIXTURE_TYPES), defaults from the profile."""
+    """One fixture from a scenario's table (rig/scenario.py FIXTURE_TYPES), defaults from the profile.
+
+    The spring phantom and the patient are the orthosis's (its head, its neck): a device with its
+    own URDF (``device.urdf``) is refused them in one line; pushes and forces act there on the end
+    effector's link at the ``attachment`` the scenario gives."""
+    if profile.urdf is not None:
+        return _file_device_fixture(kind, params, profile, seed, dt)
     if kind == "spring_phantom":
         return SpringPhantom.from_profile(profile, params.get("stiffness"), params.get("pretension"),
                                           params.get("guide"), params.get("attachment"))
@@ -271,6 +277,29 @@ def build_fixture(kind: str, params: dict[str, Any], profile: Profile, seed: int
                        str(params.get("posture", "holding")), float(params.get("start", 0.0)))
     raise ValueError(f"fixture type {kind!r}: expected spring_phantom, patient_push, patient_force "
                      "or patient")
+
+
+def _file_device_fixture(kind: str, params: dict[str, Any], profile: Profile, seed: int,
+                         dt: float) -> Fixture:
+    from sim.urdf import end_effector_link
+
+    if kind in ("spring_phantom", "patient"):
+        raise ProfileError(f"{profile.path}: a {kind} fixture is the cervical orthosis's (its head "
+                           f"phantom and neck); device {profile.name} has none: use patient_push or "
+                           f"patient_force with an attachment")
+    if "attachment" not in params:
+        raise ProfileError(f"{profile.path}: a {kind} on device {profile.name} needs an attachment: the "
+                           f"point (m) in the frame of its end-effector link {end_effector_link(profile)!r}")
+    link = end_effector_link(profile)
+    if kind == "patient_push":
+        return PatientPush(stiffness=params["stiffness"], start=params["start"], rise=params["rise"],
+                           hold=params["hold"], fall=params["fall"], local_point=params["attachment"],
+                           link=link)
+    if kind == "patient_force":
+        return PatientForce(Waveform.from_params(params), params["amplitude"],
+                            params.get("direction", (0.0, 1.0, 0.0)), params["attachment"], seed=seed,
+                            dt=dt, link=link)
+    raise ValueError(f"fixture type {kind!r}: expected patient_push or patient_force")
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,12 @@ of the drivetrain (``GearLosses``, docs/device.md): the no-load Coulomb
 friction with its Stribeck breakaway, and the gear train's load-dependent
 losses, smaller driving (1 - eta) than back-driven (1/eta_back - 1). The
 friction torque recorded is the velocity motor's reaction plus the bias.
+
+N joints (tuples of length N everywhere), from the profile: the orthosis's generated gimbal
+(sim/urdf.py), or the URDF file the profile names (``device.urdf``), whose revolute joints, in
+order, are the device's joints; each joint's gear losses from its own motor parameters
+(``Profile.for_joint``), and on a URDF file the plant adds each motor's reflected rotor
+inertia N^2 J on its joint's axis (the gimbal's URDF has it already).
 """
 
 from __future__ import annotations
@@ -19,20 +25,20 @@ from pathlib import Path
 import pybullet as pb
 
 from sim.fixtures import Fixture, Patient
-from sim.urdf import build_urdf
+from sim.urdf import build_urdf, device_joints, end_effector_link
 from virtual_device.motor import MotorParams
-from virtual_device.profile import Profile
+from virtual_device.profile import Profile, ProfileError
 
 
 @dataclass
 class GroundTruth:
     """Plant state after a step (SI units; never shown to the firmware)."""
 
-    q: tuple[float, float]
-    dq: tuple[float, float]
-    tau_motor: tuple[float, float]
-    tau_ext: tuple[float, float]
-    tau_friction: tuple[float, float]
+    q: tuple[float, ...]
+    dq: tuple[float, ...]
+    tau_motor: tuple[float, ...]
+    tau_ext: tuple[float, ...]
+    tau_friction: tuple[float, ...]
     ee: tuple[float, float, float]
 
 
@@ -95,45 +101,90 @@ class Plant:
         heads = [f.head for f in fixtures or [] if isinstance(f, Patient)]
         if len(heads) > 1:
             raise ValueError("at most one patient fixture: a plant carries one head")
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "orthosis.urdf"
-            path.write_text(build_urdf(profile, heads[0] if heads else None))
-            self.body = pb.loadURDF(str(path), useFixedBase=True,
+        try:
+            rotary = device_joints(profile)
+        except ProfileError:
+            self.close()
+            raise
+        file = profile.urdf
+        if file is None:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "orthosis.urdf"
+                path.write_text(build_urdf(profile, heads[0] if heads else None))
+                self.body = pb.loadURDF(str(path), useFixedBase=True,
+                                        flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        else:
+            if heads:
+                self.close()
+                raise ProfileError(f"{profile.path}: a patient fixture is the orthosis's (a head in its "
+                                   f"head holder); device {profile.name} has none")
+            self.body = pb.loadURDF(str(file), useFixedBase=True,
                                     flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
         pb.setGravity(0, 0, -9.81, physicsClientId=cid)
         pb.setTimeStep(dt, physicsClientId=cid)
-        self.n = pb.getNumJoints(self.body, physicsClientId=cid)
-        self.joints = list(range(self.n))
+        every = range(pb.getNumJoints(self.body, physicsClientId=cid))
         self.link_index = {
-            pb.getJointInfo(self.body, j, physicsClientId=cid)[12].decode(): j for j in self.joints
+            pb.getJointInfo(self.body, j, physicsClientId=cid)[12].decode(): j for j in every
         }
-        for j in [-1, *self.joints]:
+        if file is None:
+            self.joints = list(every)
+        else:
+            by_name = {pb.getJointInfo(self.body, j, physicsClientId=cid)[1].decode(): j for j in every}
+            self.joints = [by_name[jt.name] for jt in rotary]
+        self.n = len(self.joints)
+        for j in [-1, *every]:
             pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0,
                               jointDamping=0.0, physicsClientId=cid)
-        self.losses = GearLosses.from_params(MotorParams.from_profile(profile))
-        self.coulomb = [self.losses.coulomb] * self.n
+        motors = [MotorParams.from_profile(profile.for_joint(j)) for j in range(self.n)]
+        if file is not None:
+            for j, m in zip(self.joints, motors, strict=True):
+                self._add_axis_inertia(j, m.reflected_inertia, file)
+        #: each joint's drivetrain losses (``losses`` is joint 1's)
+        self.joint_losses = [GearLosses.from_params(m) for m in motors]
+        self.losses = self.joint_losses[0]
+        self.coulomb = [gl.coulomb for gl in self.joint_losses]
         self._bias = [0.0] * self.n
         self._zeros = [0.0] * self.n
+        self._zero_tau = (0.0,) * self.n
         pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
                                      targetVelocities=[0.0] * self.n, forces=self.coulomb,
                                      physicsClientId=cid)
-        self.head = self.link_index["head"]
+        self.head = self.link_index[end_effector_link(profile)]
         # mechanical faults: friction scale, locked joints, gear backlash (rig/faults.py)
         self._friction_scale = [1.0] * self.n
         self._locked = [False] * self.n
         self._gap = [0.0] * self.n
         self._gear = [0.0] * self.n  # gear angle relative to the joint, within +-gap/2
         self._gear_speed = [0.0] * self.n
-        self._gear_inertia = MotorParams.from_profile(profile).reflected_inertia
+        self._gear_inertia = [m.reflected_inertia for m in motors]
         self.fixtures: list[tuple[Fixture, int]] = []
         for f in fixtures or []:
             self.add_fixture(f)
         self.t = 0.0
         self.ee: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._tau_ext = (0.0, 0.0)
-        self._tau_motor = (0.0, 0.0)
-        self._neck = (0.0, 0.0)  # a patient's neck torques this step (applied, not through the gears)
+        self._tau_ext = self._zero_tau
+        self._tau_motor = self._zero_tau
+        self._neck = self._zero_tau  # a patient's neck torques this step (applied, not through the gears)
         self._read()
+
+    def _add_axis_inertia(self, joint: int, inertia: float, file: Path) -> None:
+        """Add ``inertia`` (kg.m^2) to the joint's child link about the joint's axis: the axis
+        must be a principal axis of the link's inertial frame (as a URDF's inertias usually are)."""
+        cid = self._cid
+        info = pb.getDynamicsInfo(self.body, joint, physicsClientId=cid)
+        diag, orn = list(info[2]), info[4]
+        axis = pb.getJointInfo(self.body, joint, physicsClientId=cid)[13]
+        # the axis in the inertial frame: R(orn)^T axis
+        rot = pb.getMatrixFromQuaternion(orn)
+        local = [sum(rot[3 * r + c] * axis[r] for r in range(3)) for c in range(3)]
+        k = max(range(3), key=lambda i: abs(local[i]))
+        if abs(abs(local[k]) - 1.0) > 1e-9:
+            name = pb.getJointInfo(self.body, joint, physicsClientId=cid)[1].decode()
+            raise ProfileError(f"{file}: joint {name!r}: its axis is not a principal axis of its child "
+                               f"link's inertial frame, where the motor's reflected inertia is added; "
+                               f"rotate the link's <inertial> origin to align one axis with it")
+        diag[k] += inertia
+        pb.changeDynamics(self.body, joint, localInertiaDiagonal=diag, physicsClientId=cid)
 
     def add_fixture(self, fixture: Fixture) -> None:
         if fixture.link not in self.link_index:
@@ -141,26 +192,23 @@ class Plant:
                              f"({', '.join(self.link_index)})")
         self.fixtures.append((fixture, self.link_index[fixture.link]))
 
-    def _apply_joint_motors(self, tau: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
+    def _apply_joint_motors(self, tau: tuple[float, ...] | None = None) -> tuple[float, ...]:
         """Set this step's friction range for the drive torques ``tau``; return them with the bias
         (GearLosses.limit_and_bias, unrolled for the 1 kHz path)."""
-        gl = self.losses
-        fwd_k = 1.0 - gl.eta
-        back_k = 1.0 / gl.eta_back - 1.0 if gl.eta_back > 0.0 else None
-        excess = gl.stiction_ratio - 1.0
-        ws = gl.stribeck_velocity
-        forces = [0.0, 0.0]
-        out = [0.0, 0.0]
-        for j in (0, 1):
+        if tau is None:
+            tau = self._zero_tau
+        forces = [0.0] * self.n
+        out = [0.0] * self.n
+        for j, gl in enumerate(self.joint_losses):
             t = tau[j]
             if self._locked[j]:
                 forces[j], self._bias[j], out[j] = 1e3, 0.0, t
                 continue
             a = t if t >= 0.0 else -t
-            fwd = fwd_k * a
-            back = back_k * a if back_k is not None else 1e3
-            x = self.dq[j] / ws
-            c = self._friction_scale[j] * gl.coulomb * (1.0 + excess * math.exp(-x * x))
+            fwd = (1.0 - gl.eta) * a
+            back = (1.0 / gl.eta_back - 1.0) * a if gl.eta_back > 0.0 else 1e3
+            x = self.dq[j] / gl.stribeck_velocity
+            c = self._friction_scale[j] * gl.coulomb * (1.0 + (gl.stiction_ratio - 1.0) * math.exp(-x * x))
             bias = 0.5 * (back - fwd)
             if t < 0.0:
                 bias = -bias
@@ -170,7 +218,7 @@ class Plant:
         pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
                                      targetVelocities=self._zeros, forces=forces,
                                      physicsClientId=self._cid)
-        return (out[0], out[1])
+        return tuple(out)
 
     def set_friction_scale(self, j: int, k: float) -> None:
         """No-load Coulomb friction of joint j times k (a worn or jammed gearbox)."""
@@ -188,16 +236,16 @@ class Plant:
         self._gear[j] = 0.0
         self._gear_speed[j] = 0.0
 
-    def _through_gears(self, tau: tuple[float, float]) -> tuple[float, float]:
+    def _through_gears(self, tau: tuple[float, ...]) -> tuple[float, ...]:
         """Backlash: the motor turns the gear (its reflected inertia) freely inside the
         gap and drives the joint only at either flank."""
         out = list(tau)
         dt = self.dt
-        for j in self.joints:
+        for j in range(self.n):
             half = 0.5 * self._gap[j]
             if half == 0.0:
                 continue
-            rel, v = self._gear[j], self._gear_speed[j] + tau[j] / self._gear_inertia * dt
+            rel, v = self._gear[j], self._gear_speed[j] + tau[j] / self._gear_inertia[j] * dt
             rel_next = rel + (v - self.dq[j]) * dt
             if (rel_next >= half and tau[j] >= 0.0) or (rel_next <= -half and tau[j] <= 0.0):
                 self._gear[j] = half if tau[j] >= 0.0 else -half  # on the flank: torque passes
@@ -206,40 +254,41 @@ class Plant:
                 self._gear[j] = max(-half, min(half, rel_next))
                 self._gear_speed[j] = v
                 out[j] = 0.0
-        return (out[0], out[1])
+        return tuple(out)
 
     def _read(self) -> None:
         s = pb.getJointStates(self.body, self.joints, physicsClientId=self._cid)
-        self.q = (s[0][0], s[1][0])
-        self.dq = (s[0][1], s[1][1])
-        self.tau_friction = (s[0][3] + self._bias[0], s[1][3] + self._bias[1])
+        self.q = tuple(x[0] for x in s)
+        self.dq = tuple(x[1] for x in s)
+        self.tau_friction = tuple(x[3] + b for x, b in zip(s, self._bias, strict=True))
 
-    def reset(self, q: tuple[float, float], dq: tuple[float, float] = (0.0, 0.0)) -> None:
-        for j, v, w in zip(self.joints, q, dq, strict=True):
+    def reset(self, q: tuple[float, ...], dq: tuple[float, ...] | None = None) -> None:
+        for j, v, w in zip(self.joints, q, dq if dq is not None else self._zero_tau, strict=True):
             pb.resetJointState(self.body, j, v, w, physicsClientId=self._cid)
         self._read()
 
-    def _apply_fixtures(self) -> tuple[float, float]:
+    def _apply_fixtures(self) -> tuple[float, ...]:
         """Fixture forces at the current state; also reads the end effector."""
         cid = self._cid
-        t1 = t2 = 0.0
+        n = self.n
         head = pb.getLinkState(self.body, self.head, computeForwardKinematics=1, physicsClientId=cid)
         self.ee = head[0]
         if not self.fixtures:
-            return (t1, t2)
+            return self._zero_tau
+        tq = [0.0] * n
         qs = list(self.q)
-        zeros = [0.0] * self.n
-        self._neck = (0.0, 0.0)
+        zeros = [0.0] * n
+        self._neck = self._zero_tau
         for fx, link in self.fixtures:
             if isinstance(fx, Patient):
                 # the head's weight acts through the plant's gravity; the orthosis feels it
                 jl, _ = pb.calculateJacobian(self.body, link, fx.head.com, qs, zeros, zeros,
                                              physicsClientId=cid)
                 w = -9.81 * fx.head.mass
-                grav = (jl[2][0] * w, jl[2][1] * w)
+                grav = tuple(jl[2][j] * w for j in range(n))
                 self._neck = fx.joint_torque(self.q, self.dq, grav, self.t)
-                t1 += self._neck[0] + grav[0]
-                t2 += self._neck[1] + grav[1]
+                for j in range(n):
+                    tq[j] += self._neck[j] + grav[j]
                 continue
             ls = head if link == self.head else pb.getLinkState(
                 self.body, link, computeForwardKinematics=1, physicsClientId=cid)
@@ -252,11 +301,11 @@ class Plant:
             # against the analytic x-axis cross product in tests/test_plant.py
             jl, _ = pb.calculateJacobian(self.body, link, fx.local_point, qs, zeros, zeros,
                                          physicsClientId=cid)
-            t1 += jl[0][0] * f[0] + jl[1][0] * f[1] + jl[2][0] * f[2]
-            t2 += jl[0][1] * f[0] + jl[1][1] * f[1] + jl[2][1] * f[2]
-        return (t1, t2)
+            for j in range(n):
+                tq[j] += jl[0][j] * f[0] + jl[1][j] * f[1] + jl[2][j] * f[2]
+        return tuple(tq)
 
-    def step(self, tau: tuple[float, float]) -> None:
+    def step(self, tau: tuple[float, ...]) -> None:
         """Apply the motors' torques into the gear trains (N.m at the joints, before the
         gears' losses: ``GearMotor.step``) and the fixtures' forces for one step.
 
@@ -264,12 +313,13 @@ class Plant:
         step; ``tau_ext`` and ``ee`` those at its start (the tick's state).
         """
         self._tau_ext = self._apply_fixtures()
-        if self._gap[0] or self._gap[1]:
+        if any(self._gap):
             tau = self._through_gears(tau)
         self._tau_motor = tau
         applied = self._apply_joint_motors(tau)
-        if self._neck != (0.0, 0.0):
-            applied = (applied[0] + self._neck[0], applied[1] + self._neck[1])
+        neck = self._neck
+        if any(neck):
+            applied = tuple(a + b for a, b in zip(applied, neck, strict=True))
         pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=applied,
                                      physicsClientId=self._cid)
         pb.stepSimulation(physicsClientId=self._cid)
@@ -277,13 +327,14 @@ class Plant:
         self._read()
 
     @property
-    def tau_ext(self) -> tuple[float, float]:
+    def tau_ext(self) -> tuple[float, ...]:
         """J^T f of the fixtures over the last step (N.m); with a patient, also its neck's
         torques and its head's gravity torque (what the orthosis has to carry)."""
         return self._tau_ext
 
     def end_effector(self) -> tuple[float, float, float]:
-        """World position of the head phantom's centre of mass (m)."""
+        """World position of the end effector's centre of mass (m): the orthosis's head phantom,
+        or the child link of a URDF file's last device joint."""
         p = pb.getLinkState(self.body, self.head, physicsClientId=self._cid)[0]
         return (p[0], p[1], p[2])
 

@@ -1,4 +1,5 @@
-"""URDF of the 2-DOF orthosis, built from the device profile's numbers.
+"""URDF of the device: the 2-DOF orthosis's gimbal built from the profile's numbers, or the
+file a profile names (``device.urdf``), whose revolute joints, in order, are the device's.
 
 Frames: world z up, x antero-posterior (forward), y left. q1 (frontal
 plane, lateral bending) turns about x at the neck base (origin); q2
@@ -10,11 +11,18 @@ Reflected rotor inertia N^2 J_rotor is added on each joint's own axis.
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from pathlib import Path
 
 from sim.fixtures import HeadSegment
 from virtual_device.motor import MotorParams
-from virtual_device.profile import Profile
+from virtual_device.profile import Profile, ProfileError
+
+#: the generated gimbal's joints (the orthosis); any other device names a URDF file
+GIMBAL_JOINTS = 2
+#: URDF joint types that turn about an axis (a device joint); "fixed" joints are structure
+ROTARY = ("revolute", "continuous")
 
 
 def _inertial(mass: float, z: float, ixx: float, iyy: float, izz: float) -> str:
@@ -62,7 +70,14 @@ def nominal_model(profile: Profile) -> dict[str, float]:
     """The firmware's nominal model (firmware/core/model.h) from the same numbers:
     diagonal inertia at q = 0 about each axis (kg.m^2), gravity coefficients
     (N.m) with g1 = sin q1 (G1_A + G1_B cos q2), g2 = G1_B cos q1 sin q2,
-    and the gearbox's Coulomb friction at the joint (N.m)."""
+    and the gearbox's Coulomb friction at the joint (N.m).
+
+    A device with its own URDF file: MODEL_M{j} the mass matrix's diagonal at q = 0 (the
+    reflected rotor inertias included, as the plant has them), G1_A the gravity torque on
+    joint 1 with q1 at 90 deg and the others at 0 (m g l for a pendulum, whose g1 = G1_A sin q1
+    is then exact), G1_B = 0: the firmware's gravity model is the gimbal's, exact for one joint."""
+    if profile.urdf is not None:
+        return _file_model(profile)
     gb = Gimbal.from_profile(profile)
     grav = 9.81
     return {
@@ -124,3 +139,135 @@ def build_urdf(profile: Profile, payload: HeadSegment | None = None) -> str:
   </link>
 </robot>
 """
+
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    limits: tuple[float, float] | None  # rad, revolute only
+
+
+def urdf_joints(path: Path) -> list[UrdfJoint]:
+    """The joints of a URDF file, in file order. ProfileError names the file on a bad one."""
+    try:
+        root = ET.parse(path).getroot()
+    except OSError as err:
+        raise ProfileError(f"{path}: cannot read the URDF: {err.strerror}") from None
+    except ET.ParseError as err:
+        raise ProfileError(f"{path}: not a URDF (XML: {err})") from None
+    if root.tag != "robot":
+        raise ProfileError(f"{path}: not a URDF: the root element is <{root.tag}>, expected <robot>")
+    out = []
+    for el in root.findall("joint"):
+        name, kind = el.get("name", ""), el.get("type", "")
+        parent, child = el.find("parent"), el.find("child")
+        lim = el.find("limit")
+        limits = None
+        if kind == "revolute":
+            try:
+                limits = (float(lim.get("lower", "0")), float(lim.get("upper", "0"))) if lim is not None \
+                    else (0.0, 0.0)
+            except ValueError:
+                raise ProfileError(f"{path}: joint {name!r}: <limit> lower/upper are not numbers") from None
+        out.append(UrdfJoint(name, kind, parent.get("link", "") if parent is not None else "",
+                             child.get("link", "") if child is not None else "", limits))
+    return out
+
+
+def device_joints(profile: Profile) -> list[UrdfJoint]:
+    """The URDF joints that are the device's joints (the rotary ones, in order), checked against
+    ``device.joints`` and the end stops ``geometry.q{j}_limits``. One ProfileError line."""
+    names = profile.joints
+    path = profile.urdf
+    if path is None:
+        if len(names) != GIMBAL_JOINTS:
+            raise ProfileError(f"{profile.path}: device.joints: {len(names)} joints, but without device.urdf "
+                               f"the plant generates the orthosis's {GIMBAL_JOINTS}-joint gimbal; name the "
+                               f"device's URDF file in device.urdf")
+        return []
+    if not path.is_file():
+        raise ProfileError(f"{profile.path}: device.urdf: no file {path}")
+    joints = urdf_joints(path)
+    for jt in joints:
+        if jt.type not in (*ROTARY, "fixed"):
+            raise ProfileError(f"{path}: joint {jt.name!r} is {jt.type}; the device's joints are revolute "
+                               f"(fixed joints may join its structure)")
+    rotary = [jt for jt in joints if jt.type in ROTARY]
+    got = [jt.name for jt in rotary]
+    if got != names:
+        raise ProfileError(f"{path}: revolute joints {got} do not match device.joints {names} of "
+                           f"{profile.path.name} (same names, same order)")
+    for j, jt in enumerate(rotary, start=1):
+        key = f"geometry.q{j}_limits"
+        lo, hi = (math.radians(v) for v in profile.vector(key, 2))
+        if jt.type != "revolute" or jt.limits is None or \
+                abs(jt.limits[0] - lo) > 1e-6 or abs(jt.limits[1] - hi) > 1e-6:
+            have = (f"[{jt.limits[0]:.6g}, {jt.limits[1]:.6g}] rad" if jt.limits else f"none ({jt.type})")
+            raise ProfileError(f"{path}: joint {jt.name!r}: limits {have} differ from {key} "
+                               f"{list(profile.vector(key, 2))} deg = [{lo:.6g}, {hi:.6g}] rad; the end "
+                               f"stops are the profile's, give the URDF the same")
+    return rotary
+
+
+def end_effector_link(profile: Profile) -> str:
+    """The link whose CoM the plant reports as the end effector: the orthosis's head, or the
+    child link of the device's last joint in its URDF file."""
+    if profile.urdf is None:
+        return "head"
+    return device_joints(profile)[-1].child
+
+
+def mass_and_reach(profile: Profile) -> tuple[float, float]:
+    """(moving mass in kg, reach in m) of the device, what the simulation's limits scale with
+    (rig/scenario.py sim_limits): the orthosis's head and frame and the head's CoM height; for a
+    URDF file, every link's mass but the base's, and the sum of the joint offsets and the last
+    link's CoM offset (a bound on any CoM's distance from the first axis)."""
+    if profile.urdf is None:
+        m = profile.number("geometry.head_mass", positive=True) + profile.number("geometry.frame_mass",
+                                                                                 min_value=0)
+        return m, profile.number("geometry.head_com_height", positive=True)
+    path = profile.urdf
+    device_joints(profile)
+    root = ET.parse(path).getroot()
+    children = {el.find("child").get("link") for el in root.findall("joint")}  # type: ignore[union-attr]
+    mass = reach = 0.0
+    for link in root.findall("link"):
+        if link.get("name") not in children:
+            continue
+        m = link.find("inertial/mass")
+        mass += float(m.get("value", "0")) if m is not None else 0.0
+        o = link.find("inertial/origin")
+        if o is not None:
+            reach = max(reach, math.hypot(*(float(x) for x in o.get("xyz", "0 0 0").split())))
+    for el in root.findall("joint")[1:]:
+        o = el.find("origin")
+        if o is not None:
+            reach += math.hypot(*(float(x) for x in o.get("xyz", "0 0 0").split()))
+    if mass <= 0.0 or reach <= 0.0:
+        raise ProfileError(f"{path}: the moving links have no mass or no extent (mass {mass:g} kg, "
+                           f"reach {reach:g} m); give each link an <inertial>")
+    return mass, reach
+
+
+def _file_model(profile: Profile) -> dict[str, float]:
+    import pybullet as pb
+
+    from sim.plant import Plant
+
+    plant = Plant(profile, 1e-3)
+    try:
+        n = len(plant.joints)
+        zeros = [0.0] * n
+        cid = plant._cid
+        mm = pb.calculateMassMatrix(plant.body, zeros, physicsClientId=cid)
+        q = [math.pi / 2] + [0.0] * (n - 1)
+        g = pb.calculateInverseDynamics(plant.body, q, zeros, zeros, physicsClientId=cid)
+        out = {f"MODEL_M{j + 1}": float(mm[j][j]) for j in range(n)}
+        out.update(MODEL_G1_A=-float(g[0]), MODEL_G1_B=0.0, MODEL_FRIC_B=0.0,
+                   MODEL_FRIC_C=MotorParams.from_profile(profile.for_joint(0)).coulomb_out)
+        return out
+    finally:
+        plant.close()

@@ -1,11 +1,14 @@
 """The emulated device: per joint an H-bridge, a gearmotor, a potentiometer and
 a current sensor, built from one profile. Plain objects, no physics engine.
 
-ADC channel order (the SENSOR message): pot1, pot2, cur1, cur2.
+N joints, from ``device.joints``; each joint's hardware from the shared sections and its
+overrides (``Profile.for_joint``). ADC channel order (the SENSOR message): pot1..potN, then
+cur1..curN.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,11 +61,11 @@ class VirtualDevice:
         self.current_source = current_source
         adc = AdcParams.from_profile(profile)
         self.adc = adc
-        self.motor_params = MotorParams.from_profile(profile)
-        bridge_params = HBridgeParams.from_profile(profile)
-        pot_params = PotParams.from_profile(profile)
-        cur_params = CurrentSensorParams.from_profile(profile)
         n = len(profile.joints)
+        views = [profile.for_joint(j) for j in range(n)]
+        #: each joint's motor parameters (``motor_params`` is joint 1's)
+        self.joint_motor_params = [MotorParams.from_profile(v) for v in views]
+        self.motor_params = self.joint_motor_params[0]
         # children are keyed by index: the sensors' streams do not depend on the last one
         streams = np.random.SeedSequence(seed).spawn(2 * n + 1)
         trigger = str(profile["adc.pwm_trigger"])
@@ -72,32 +75,40 @@ class VirtualDevice:
         #: where in the PWM period the ADC samples the current (from the middle of the on-pulse)
         self.pwm_phase = profile.number("adc.pwm_sample_phase")
         self._phase_rng = np.random.default_rng(streams[2 * n]) if trigger == "asynchronous" else None
-        m = self.motor_params
-        self._ripple = (bridge_params.supply, m.resistance, m.inductance,
-                        1.0 / profile.number("hbridge.pwm_frequency", positive=True))
-        self.joints = [
-            JointHardware(
+        self.joints = []
+        self._ripples = []
+        for j, v in enumerate(views):
+            bridge_params = HBridgeParams.from_profile(v)
+            pot_params = PotParams.from_profile(v)
+            cur_params = CurrentSensorParams.from_profile(v)
+            m = self.joint_motor_params[j]
+            self._ripples.append((bridge_params.supply, m.resistance, m.inductance,
+                                  1.0 / v.number("hbridge.pwm_frequency", positive=True)))
+            self.joints.append(JointHardware(
                 bridge=HBridge(bridge_params),
-                motor=GearMotor(self.motor_params, dt),
+                motor=GearMotor(m, dt),
                 pot=Potentiometer(pot_params, adc, NoiseSource(streams[2 * j], pot_params.noise)),
                 current_sensor=CurrentSensor(
                     cur_params, adc, NoiseSource(streams[2 * j + 1], cur_params.noise)
                 ),
-            )
-            for j in range(n)
-        ]
+            ))
+        self._ripple = self._ripples[0]
+        self._vnh = current_source == "vnh5019"
+        self._pots = [hw.pot.counts for hw in self.joints]
 
-    def actuate(self, duty: tuple[float, float], enable: tuple[bool, bool],
-                omega: tuple[float, float]) -> tuple[float, float]:
+    def actuate(self, duty: Sequence[float], enable: Sequence[bool],
+                omega: Sequence[float]) -> tuple[float, ...]:
         """Bridge and motor over one step: joint torques (N.m), Coulomb friction excluded."""
-        j1, j2 = self.joints
-        v1, c1 = j1.bridge.output(duty[0], enable[0])
-        v2, c2 = j2.bridge.output(duty[1], enable[1])
-        return j1.motor.step(v1, c1, omega[0]), j2.motor.step(v2, c2, omega[1])
+        out = []
+        for hw, d, e, w in zip(self.joints, duty, enable, omega, strict=True):
+            v, c = hw.bridge.output(d, e)
+            out.append(hw.motor.step(v, c, w))
+        return tuple(out)
 
-    def ripple(self, voltage: float, phase: float | None = None) -> float:
-        """The PWM current ripple (A) the ADC sees at a terminal voltage (period-averaged)."""
-        supply, r, ind, period = self._ripple
+    def ripple(self, voltage: float, phase: float | None = None, joint: int = 0) -> float:
+        """The PWM current ripple (A) the ADC sees at a terminal voltage (period-averaged), on
+        joint ``joint``'s bridge and motor (0-based)."""
+        supply, r, ind, period = self._ripples[joint]
         at = self.pwm_phase if phase is None else phase
         return pwm_ripple(voltage / supply, at, supply, r, ind, period)
 
@@ -106,28 +117,28 @@ class VirtualDevice:
         rng = self._phase_rng
         return self.pwm_phase if rng is None else float(rng.random())
 
-    def sample(self, q: tuple[float, float]) -> tuple[int, int, int, int]:
-        """The four ADC channels at this instant: pot1, pot2, cur1, cur2. The currents are
-        the motor model's (period-averaged) current plus the PWM ripple at the sampling phase."""
-        j1, j2 = self.joints
+    def sample(self, q: Sequence[float]) -> tuple[int, ...]:
+        """The 2N ADC channels at this instant: pot1..potN, cur1..curN. The currents are the
+        motor model's (period-averaged) current plus the PWM ripple at the sampling phase."""
         phase = self.sample_phase()
-        m1, m2 = j1.motor, j2.motor
-        i1, i2 = m1.current, m2.current
-        if i1 != 0.0 and m1.voltage != 0.0:
-            i1 += self.ripple(m1.voltage, phase)
-        if i2 != 0.0 and m2.voltage != 0.0:
-            i2 += self.ripple(m2.voltage, phase)
-        if self.current_source == "vnh5019":
-            c1 = self.adc.counts(j1.bridge.sense_voltage(i1, i1 != 0.0))
-            c2 = self.adc.counts(j2.bridge.sense_voltage(i2, i2 != 0.0))
-        else:
-            c1 = j1.current_sensor.counts(i1)
-            c2 = j2.current_sensor.counts(i2)
-        return (j1.pot.counts(q[0]), j2.pot.counts(q[1]), c1, c2)
+        curs = []
+        for j, hw in enumerate(self.joints):
+            m = hw.motor
+            i = m.current
+            if i != 0.0 and m.voltage != 0.0:
+                i += self.ripple(m.voltage, phase, j)
+            if self._vnh:
+                curs.append(self.adc.counts(hw.bridge.sense_voltage(i, i != 0.0)))
+            else:
+                curs.append(hw.current_sensor.counts(i))
+        return (*(c(x) for c, x in zip(self._pots, q, strict=True)), *curs)
 
     def status_bits(self) -> int:
         """SENSOR.status: bit j set while bridge j's DIAG pin is asserted."""
-        return int(self.joints[0].bridge.diag) | (int(self.joints[1].bridge.diag) << 1)
+        bits = 0
+        for j, hw in enumerate(self.joints):
+            bits |= int(hw.bridge.diag) << j
+        return bits
 
     def firmware_calibration(self) -> dict[str, float]:
         """PARAM values the firmware gets at the handshake: its calibration of
@@ -144,6 +155,18 @@ class VirtualDevice:
             out[f"CUR{j}_ZERO_COUNTS"] = zero
             out[f"CUR{j}_AMPS_PER_COUNT"] = per
         m = self.motor_params
+        for j, mj in enumerate(self.joint_motor_params[1:], start=2):
+            for name, a, b in (("resistance", m.resistance, mj.resistance), ("kt", m.kt_out, mj.kt_out),
+                               ("ke", m.ke_out, mj.ke_out)):
+                if a != b:
+                    raise ProfileError(
+                        f"{self.profile.path}: motor.{self.profile.joints[j - 1]}.{name}: joint {j}'s "
+                        f"motor differs from joint 1's in {name}, but the firmware's motor model "
+                        f"(MOTOR_R_OHM, MOTOR_KT_OUT, MOTOR_KE_OUT) is one for every joint; "
+                        f"override only its mechanical numbers (friction, inertia, efficiency)")
+            if self.joints[j - 1].bridge.supply != self.joints[0].bridge.supply:
+                raise ProfileError(f"{self.profile.path}: hbridge.{self.profile.joints[j - 1]}.supply: "
+                                   f"one supply (SUPPLY_V) for every joint's bridge")
         out["MOTOR_R_OHM"] = m.resistance
         out["MOTOR_KT_OUT"] = m.kt_out
         out["MOTOR_KE_OUT"] = m.ke_out
@@ -152,9 +175,10 @@ class VirtualDevice:
         out["TAU_MAX"] = p.number("firmware.tau_max", positive=True)
         out["CURRENT_MAX_A"] = p.number("firmware.current_max", positive=True)
         out["POT_RAIL_MARGIN"] = p.number("firmware.pot_rail_margin", min_value=0.0)
-        lo1, hi1 = p.vector("firmware.q1_soft_limits", 2)
-        lo2, hi2 = p.vector("firmware.q2_soft_limits", 2)
-        out.update(Q1_MIN_DEG=lo1, Q1_MAX_DEG=hi1, Q2_MIN_DEG=lo2, Q2_MAX_DEG=hi2)
+        for j in range(1, len(self.joints) + 1):
+            lo, hi = p.vector(f"firmware.q{j}_soft_limits", 2)
+            out[f"Q{j}_MIN_DEG"] = lo
+            out[f"Q{j}_MAX_DEG"] = hi
         out["OVERCURRENT_A"] = p.number("firmware.overcurrent", positive=True)
         out["OVERCURRENT_MS"] = p.number("firmware.overcurrent_time", positive=True)
         out["INTERACTION_LIMIT_NM"] = p.number("firmware.interaction_limit", positive=True)

@@ -2,10 +2,18 @@
 
 Each entry is ``name = { value = …, unit = "…", source = "…" }``. Errors name
 the file, the dotted field path and what was expected.
+
+Joints: ``device.joints`` names them, j = 1..N in that order; the per-joint numbers are
+``geometry.q{j}_limits`` (end stops) and ``firmware.q{j}_soft_limits`` (:func:`check_joints`).
+A shared section ([motor], [potentiometer], [current_sensor], [hbridge]) serves every joint;
+a sub-table ``[motor.JOINT]`` overrides some of its entries for the joint named JOINT
+(:meth:`Profile.for_joint`). ``device.urdf`` may name a URDF file (relative to the profile)
+whose revolute joints, in order, are the device's joints (sim/urdf.py checks it).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
 from dataclasses import dataclass
@@ -14,6 +22,8 @@ from typing import Any
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
 DEFAULT_PROFILE = "cervical_orthosis"
+#: shared sections a joint may override with a sub-table [SECTION.JOINT]
+JOINT_SECTIONS = ("motor", "hbridge", "potentiometer", "current_sensor")
 
 
 class ProfileError(ValueError):
@@ -37,6 +47,10 @@ class Profile:
             raise ProfileError(f"{path}: device: expected a table [device] (name, joints)")
         self.name = str(data.get("device", {}).get("name", path.stem))
         self.params: dict[str, Param] = {}
+        #: the joint whose overrides this view reads (:meth:`for_joint`); None: the shared values
+        self.joint: str | None = None
+        names = data.get("device", {}).get("joints")
+        names = [str(x) for x in names] if isinstance(names, list) else []
         for section, body in data.items():
             if section == "device":
                 continue
@@ -44,22 +58,50 @@ class Profile:
                 raise ProfileError(f"{path}: [{section}] must be a table of parameters")
             for key, entry in body.items():
                 where = f"{section}.{key}"
-                if not isinstance(entry, dict) or set(entry) != {"value", "unit", "source"}:
-                    raise ProfileError(
-                        f"{path}: {where}: expected {{ value = …, unit = \"…\", source = \"…\" }}"
-                    )
-                if not str(entry["source"]).strip():
-                    raise ProfileError(f"{path}: {where}: source is empty; cite it or mark it [E]/[D]")
-                self.params[where] = Param(entry["value"], str(entry["unit"]), str(entry["source"]))
+                if (section in JOINT_SECTIONS and key in names and isinstance(entry, dict)
+                        and set(entry) != {"value", "unit", "source"}):
+                    for sub, e in entry.items():  # [SECTION.JOINT]: per-joint overrides
+                        self._add(f"{where}.{sub}", e, f" (an override of {section}.{sub} for joint {key})")
+                    continue
+                self._add(where, entry, "")
+
+    def _add(self, where: str, entry: Any, what: str) -> None:
+        path = self.path
+        if not isinstance(entry, dict) or set(entry) != {"value", "unit", "source"}:
+            section = where.split(".", 1)[0]
+            hint = (f"; or a per-joint table [{section}.JOINT], JOINT one of device.joints"
+                    if section in JOINT_SECTIONS and not what else "")
+            raise ProfileError(
+                f"{path}: {where}{what}: expected {{ value = …, unit = \"…\", source = \"…\" }}{hint}"
+            )
+        if not str(entry["source"]).strip():
+            raise ProfileError(f"{path}: {where}: source is empty; cite it or mark it [E]/[D]")
+        self.params[where] = Param(entry["value"], str(entry["unit"]), str(entry["source"]))
+
+    def for_joint(self, j: int) -> Profile:
+        """The profile as joint ``j`` (0-based) sees it: ``motor.ratio`` reads
+        ``motor.JOINT.ratio`` where the profile overrides it for that joint's name."""
+        view = copy.copy(self)
+        view.joint = self.joints[j]
+        return view
+
+    def _key(self, key: str) -> str:
+        if self.joint is not None:
+            section, _, rest = key.partition(".")
+            own = f"{section}.{self.joint}.{rest}"
+            if own in self.params:
+                return own
+        return key
 
     def __getitem__(self, key: str) -> Any:
         try:
-            return self.params[key].value
+            return self.params[self._key(key)].value
         except KeyError:
             raise ProfileError(f"{self.path}: missing parameter {key}") from None
 
     def number(self, key: str, *, positive: bool = False, min_value: float | None = None) -> float:
         v = self[key]
+        key = self._key(key)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise ProfileError(f"{self.path}: {key}: expected a number in {self.params[key].unit}, got {v!r}")
         if positive and v <= 0:
@@ -70,6 +112,7 @@ class Profile:
 
     def vector(self, key: str, n: int) -> tuple[float, ...]:
         v = self[key]
+        key = self._key(key)
         if not isinstance(v, list) or len(v) != n or not all(
                 isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v):
             raise ProfileError(f"{self.path}: {key}: expected a list of {n} finite numbers, got {v!r}")
@@ -83,6 +126,23 @@ class Profile:
         return [str(x) for x in j]
 
     @property
+    def n_joints(self) -> int:
+        """N, the number of joints: ``len(device.joints)``."""
+        return len(self.joints)
+
+    @property
+    def urdf(self) -> Path | None:
+        """``device.urdf``: the URDF file the plant loads (relative to the profile's folder), or
+        None when the plant generates its own (sim/urdf.py: the orthosis's gimbal)."""
+        v = self.data.get("device", {}).get("urdf")
+        if v is None:
+            return None
+        if not isinstance(v, str) or not v.strip():
+            raise ProfileError(f"{self.path}: device.urdf: expected the name of a URDF file next to the "
+                               f"profile, got {v!r}")
+        return (self.path.parent / v).resolve()
+
+    @property
     def status(self) -> str:
         """``device.status``: "loop" (default) when the rig's loop, firmware and catalogue run the
         device; "model" for a device described and simulated (sim/) that the loop does not run yet."""
@@ -90,6 +150,33 @@ class Profile:
         if v not in ("loop", "model"):
             raise ProfileError(f"{self.path}: device.status: expected \"loop\" or \"model\", got {v!r}")
         return str(v)
+
+
+def check_joints(prof: Profile) -> None:
+    """The per-joint numbers against ``device.joints``: its names unique, and for j = 1..N
+    ``geometry.q{j}_limits`` (and ``firmware.q{j}_soft_limits`` when the profile has any), none
+    beyond N. One ProfileError naming the first field missing or left over."""
+    names = prof.joints
+    n = len(names)
+    if len(set(names)) != n:
+        dup = next(x for x in names if names.count(x) > 1)
+        raise ProfileError(f"{prof.path}: device.joints: joint {dup!r} named twice; each joint needs a "
+                           f"name of its own")
+    joints = f"device.joints names {n} joint{'s' if n != 1 else ''} ({', '.join(names)})"
+    for section, suffix, required in (("geometry", "limits", True), ("firmware", "soft_limits", False)):
+        given = [k for k in prof.params if k.startswith(f"{section}.q") and k.endswith(f"_{suffix}")
+                 and k[len(section) + 2:-len(suffix) - 1].isdigit()]
+        if not given and not required:
+            continue
+        want = [f"{section}.q{j}_{suffix}" for j in range(1, n + 1)]
+        for key in want:
+            if key not in prof.params:
+                span = f"q1_{suffix}" if n == 1 else f"q1_{suffix} .. q{n}_{suffix}"
+                raise ProfileError(f"{prof.path}: {key}: missing; {joints}: give {section}.{span}, "
+                                   f"[low, high] in deg")
+        for key in sorted(set(given) - set(want)):
+            raise ProfileError(f"{prof.path}: {key}: {joints}, there is no such joint; remove it or "
+                               f"add the joint to device.joints")
 
 
 def list_profiles() -> list[Profile]:
