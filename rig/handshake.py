@@ -93,7 +93,7 @@ def _wait_for(link: Link, msg_id: int, deadline: float, alive: Callable[[], bool
 
 
 def handshake(link: Link, cat: Catalogue, cfg: LinkConfig, params: dict[str, float],
-              waypoints: Sequence[tuple[float, float, float]], *, timeout: float = 5.0,
+              waypoints: Sequence[Sequence[float]], *, timeout: float = 5.0,
               alive: Callable[[], bool] = lambda: True,
               exit_code: Callable[[], int | None] | None = None) -> FirmwareIdentity:
     """Run the handshake; return the firmware's identity or raise HandshakeError.
@@ -109,7 +109,7 @@ def handshake(link: Link, cat: Catalogue, cfg: LinkConfig, params: dict[str, flo
 
 
 def _handshake(link: Link, cat: Catalogue, cfg: LinkConfig, params: dict[str, float],
-               waypoints: Sequence[tuple[float, float, float]], timeout: float,
+               waypoints: Sequence[Sequence[float]], timeout: float,
                alive: Callable[[], bool]) -> FirmwareIdentity:
     pacing = cat.choices("HELLO", "pacing")[cfg.pacing]
     hello = cat.encode_physical("HELLO", {"protocol_version": PROTOCOL_VERSION,
@@ -151,8 +151,12 @@ def _handshake(link: Link, cat: Catalogue, cfg: LinkConfig, params: dict[str, fl
             raise HandshakeError(f"firmware parameter {name} = {value} is not finite")
         link.send(param.frame_id, param.encode(ids[name], value))
     wp = cat["WAYPOINT"]
-    for i, (t, q1, q2) in enumerate(waypoints):
-        link.send(wp.frame_id, wp.encode(i, wp.raw("t", t), wp.raw("q1", q1), wp.raw("q2", q2)))
+    qs = [f"q{j}" for j in range(1, len(waypoints[0]))] if waypoints else []
+    for i, w in enumerate(waypoints):
+        if len(w) != len(qs) + 1:
+            raise HandshakeError(f"waypoint {i} has {len(w) - 1} angles, waypoint 0 {len(qs)}: one per joint")
+        link.send(wp.frame_id, wp.encode(i, wp.raw("t", w[0]), *(wp.raw(q, x) for q, x in zip(qs, w[1:],
+                                                                                            strict=True))))
     controller = cat.choices("CONFIG", "controller")
     if cfg.controller not in controller:
         raise HandshakeError(f"controller {cfg.controller!r} is not in the catalogue "
@@ -173,7 +177,7 @@ def _handshake(link: Link, cat: Catalogue, cfg: LinkConfig, params: dict[str, fl
 
 
 def config_refusal(cat: Catalogue, ack: dict[str, float], params: dict[str, float],
-                   waypoints: Sequence[tuple[float, float, float]]) -> str:
+                   waypoints: Sequence[Sequence[float]]) -> str:
     """One line for a refused CONFIG: the result's name and what it refers to."""
     names = {v: k for k, v in cat.choices("CONFIG_ACK", "result").items()}
     result = names.get(int(ack["result"]), str(ack["result"]))
@@ -189,8 +193,9 @@ def config_refusal(cat: Catalogue, ack: dict[str, float], params: dict[str, floa
             why += (f" for PARAM {pid} ({pname}){value}: outside the range the firmware accepts "
                     "(docs/protocol.md lists each parameter's range)")
     elif result == "WAYPOINT_COUNT" and wp != 0xFF and wp < len(waypoints):
-        t, q1, q2 = waypoints[wp]
-        why += f" at WAYPOINT {wp} (t {t:g} s, q1 {q1:g}°, q2 {q2:g}°)"
+        w = waypoints[wp]
+        angles = "".join(f", q{j} {x:g}°" for j, x in enumerate(w[1:], start=1))
+        why += f" at WAYPOINT {wp} (t {w[0]:g} s{angles})"
     elif result == "WAYPOINT_COUNT":
         why += f" ({len(waypoints)} waypoints; their times must increase strictly)"
     return why + f" (it received {int(ack['params_received'])} of {len(params)} parameters)"

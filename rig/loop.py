@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypedDict, Unpack, cast
 
-from firmware_link import LinkError, load_catalogue, open_link
+from firmware_link import LinkError, open_link
 from firmware_link.can_link import CanLink, SlcanPtyLink, frame_bits
 from firmware_link.inproc import InprocFirmware, InprocLink
 from firmware_link.links import Link
@@ -47,7 +47,7 @@ from rig.processes import (
 from rig.protocol_monitor import ProtocolMonitor
 from rig.realtime import RealtimeStats, run_realtime
 from rig.recorder import LogWriteError, Recorder, read_log
-from rig.scenario import Scenario
+from rig.scenario import Scenario, device_catalogue
 from rig.trajectory import SigmoidTrajectory
 from rig.verdict import judge
 from sim import Plant
@@ -224,7 +224,7 @@ def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
     kp = kf_params_for(*device_model(device.profile, sc.current_sensor), 1.0 / sc.tick_rate_hz
                        * sc.firmware.control_period_ms * sc.tick_rate_hz / 1000)[0]
     p.update(EST_R=kp.r, EST_Q_TAU=kp.q_tau, EST_Q_ACC=kp.q_acc)
-    p.update(sc.controller.firmware_params())
+    p.update(sc.controller.firmware_params(len(device.joints)))
     p["TRAJ_STEEPNESS"] = sc.steepness
     p["TRAJ_SHAPE"] = 1.0 if sc.shape == "cosine" else 0.0
     return p
@@ -345,6 +345,9 @@ class Run:
         self.fault_set: FaultSet | None = None
         self.monitor: ProtocolMonitor | None = None
         self.loop_seconds = 0.0
+        #: the device's joint count (set from its profile when the run starts): picks the
+        #: catalogue and the firmware build
+        self.n_joints = 2
 
     # -- set-up ------------------------------------------------------------
     def _open_link(self, cat: Any) -> Link:
@@ -353,17 +356,17 @@ class Run:
         if self.link_url not in ("pty", "pty://", "inproc"):
             raise LinkError(f"--firmware inproc runs the core in the rig's process and takes no link "
                             f"(got --link {self.link_url}); use --firmware native for a pty or CAN link")
-        return InprocLink(resolve_firmware("inproc"), cat)
+        return InprocLink(resolve_firmware("inproc", self.n_joints), cat)
 
     def _start_firmware(self, link: Link) -> FirmwareProcess | InprocFirmware | None:
         if isinstance(link, InprocLink):
             return InprocFirmware(link, stderr_path=self.out_dir / "firmware.stderr.log")
         if isinstance(link, SlcanPtyLink):  # the native firmware on CAN: SLCAN on the pty's other end
-            binary = resolve_firmware(self.firmware_spec)
+            binary = resolve_firmware(self.firmware_spec, self.n_joints)
             return FirmwareProcess([str(binary), "--fd", str(link.master), "--protocol", "slcan"],
                                    stderr_path=self.out_dir / "firmware.stderr.log", pass_fds=(link.master,))
         # a pty, or the datagram link of the ARM build under QEMU; a real board: nothing to start
-        return start_on_link(link, self.firmware_spec, self.out_dir / "firmware.stderr.log")
+        return start_on_link(link, self.firmware_spec, self.out_dir / "firmware.stderr.log", self.n_joints)
 
     def execute(self) -> RunResult:
         """Run the scenario, owning the output folder meanwhile (OutputFolderError if another
@@ -400,7 +403,9 @@ class Run:
         profile = load_profile(sc.profile)
         dt = 1.0 / sc.tick_rate_hz
         period = sc.firmware.control_period_ms * sc.tick_rate_hz // 1000
-        cat = load_catalogue()
+        n_joints = len(profile.joints)
+        cat = device_catalogue(n_joints)
+        self.n_joints = n_joints
         device = VirtualDevice(profile, dt, sc.seed, sc.current_sensor)
         log_path = self.out_dir / "run.mcap"
         wall0 = time.perf_counter()
@@ -445,8 +450,8 @@ class Run:
                 per_tick = link.bitrate // sc.tick_rate_hz
                 # n babble frames ahead of our SENSOR: it leaves only once they are through
                 self.fault_set.babble_delay = lambda n: (frame_bits(8) * (n + 1)) // per_tick
-            plant.reset((math.radians(sc.initial_q_deg[0]), math.radians(sc.initial_q_deg[1])))
-            traj = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in waypoints],
+            plant.reset(tuple(math.radians(x) for x in sc.initial_q_deg))
+            traj = SigmoidTrajectory([(w[0], *(math.radians(x) for x in w[1:])) for w in waypoints],
                                      sc.steepness, sc.shape)
             meta = {"scenario": sc.name, "controller": sc.controller.name,
                     "preset": sc.controller.preset, "scenario_text": sc.text, "seed": sc.seed,

@@ -9,6 +9,8 @@ docs/reproduction.md). The tuned values are what `rig reproduce` reports.
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 CONTROLLERS = ("PID", "SMC", "ASMC", "FSMC")
 #: controllers whose gains and weighting travel in TELEM_GAIN / TELEM_IMP
 TELEMETRY_LEVEL = {"PID": 0, "SMC": 0, "ASMC": 1, "FSMC": 1}
@@ -88,17 +90,60 @@ PRESETS: dict[str, dict[str, dict[str, float]]] = {
 }
 
 
-def preset_params(controller: str, preset: str) -> dict[str, float]:
-    """The PARAMs of a named preset; KeyError names what exists."""
+#: the per-joint PARAMs, by the prefix their joint number j = 1..N follows (the rest are global)
+JOINT_PARAMS = ("KP", "KI", "KD", "SMC_K", "SMC_H", "ASMC_H", "ASMC_KTR0_", "ASMC_KC0_", "ASMC_ADAPT_M",
+                "FSMC_KP", "FSMC_KI", "FSMC_KD", "FSMC_EPS_HAT", "FSMC_DEPS_MAX", "FSMC_DELTA",
+                "FSMC_S_SCALE", "FSMC_DS_SCALE")
+
+
+def joint_param(name: str) -> tuple[str, int] | None:
+    """(prefix, j) of a per-joint gain's name (``KP2`` -> ("KP", 2)); None for a global one."""
+    for prefix in sorted(JOINT_PARAMS, key=len, reverse=True):
+        rest = name[len(prefix):]
+        if name.startswith(prefix) and rest.isdigit() and rest[0] != "0":
+            return prefix, int(rest)
+    return None
+
+
+def preset_params(controller: str, preset: str, n_joints: int = 2,
+                  given: Collection[str] = ()) -> dict[str, float]:
+    """The PARAMs of a named preset for a device of ``n_joints`` joints; KeyError names what exists.
+
+    The presets are written per joint for the orthosis's 2 joints. On another device a gain
+    the preset gives every joint alike is given to each of its N joints (the preset's default);
+    one that differs between the joints has no meaning there: ValueError naming the gain and
+    the fix (the scenario's ``controller.params``, one value per joint), unless ``given`` (the
+    names the scenario sets) has that gain for every joint."""
     try:
         table = PRESETS[controller]
     except KeyError:
         raise KeyError(f"unknown controller {controller!r}; known: {', '.join(PRESETS)}") from None
     try:
-        return dict(table[preset])
+        params = dict(table[preset])
     except KeyError:
         raise KeyError(f"controller {controller} has no preset {preset!r}; "
                        f"known: {', '.join(table)}") from None
+    if n_joints == 2:
+        return params
+    out: dict[str, float] = {}
+    for name, v in params.items():
+        jp = joint_param(name)
+        if jp is None:
+            out[name] = v
+            continue
+        prefix, j = jp
+        if j != 1:
+            continue
+        values = [params[f"{prefix}{k}"] for k in (1, 2)]
+        if values[0] != values[1] and not all(f"{prefix}{k}" in given for k in range(1, n_joints + 1)):
+            names = ", ".join(f"{prefix}{k}" for k in range(1, n_joints + 1))
+            raise ValueError(f"preset {controller}/{preset} gives {prefix}1, {prefix}2 = {values[0]:g}, "
+                             f"{values[1]:g} for the orthosis's 2 joints; a {n_joints}-joint device needs "
+                             f"its own: set {names} in controller.params, or choose a preset with one "
+                             f"value for every joint")
+        for k in range(1, n_joints + 1):
+            out[f"{prefix}{k}"] = v
+    return out
 
 # the 10 ms preset keeps the weighting it was tuned with (R = 0.1, c = 1500): no shipped scenario
 # runs it, its fig. 5 tracking is limited by the period, not by w (RMSE 0.48/0.88 deg with the

@@ -39,11 +39,24 @@ FIRMWARE_DIR = Path(os.environ.get("ORTHOSIS_FIRMWARE_DIR",
 VARIANTS = ("host", "host-asan", "qemu")
 
 
-def build_firmware(variant: str = "host", quiet: bool = True) -> Path:
+#: the joint count of the firmware's default build (the orthosis); any other is built with NJ=<n>
+DEFAULT_JOINTS = 2
+
+
+def build_dir(variant: str, n_joints: int = DEFAULT_JOINTS) -> Path:
+    """Where ``make`` puts a build: build/<variant>, or build/<variant>-nj<n> for N joints."""
+    return FIRMWARE_DIR / "build" / (variant if n_joints == DEFAULT_JOINTS else f"{variant}-nj{n_joints}")
+
+
+def build_firmware(variant: str = "host", quiet: bool = True, n_joints: int = DEFAULT_JOINTS) -> Path:
     """Run the incremental build; return the binary (for ``qemu``: the build's folder's
-    ``orthosis.elf``; rig/targets.py picks the ELF). Raises FirmwareBuildError."""
+    ``orthosis.elf``; rig/targets.py picks the ELF). A device of ``n_joints`` != 2 joints:
+    ``make NJ=<n>`` into build/<variant>-nj<n> (host variants only). Raises FirmwareBuildError."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown firmware variant {variant!r}; known: {', '.join(VARIANTS)}")
+    if n_joints != DEFAULT_JOINTS and variant == "qemu":
+        raise FirmwareBuildError(f"the ARM build is the orthosis's {DEFAULT_JOINTS}-joint firmware; a "
+                                 f"{n_joints}-joint device runs on the host firmware (native, inproc)")
     if variant == "qemu":
         from rig import targets
 
@@ -55,6 +68,9 @@ def build_firmware(variant: str = "host", quiet: bool = True) -> Path:
     else:
         cmd = ["make", "-C", str(FIRMWARE_DIR), f"VARIANT={variant}", "-j2"]
         what, binary = "firmware", "orthosis"
+        if n_joints != DEFAULT_JOINTS:
+            cmd.insert(-1, f"NJ={n_joints}")
+            what = f"{n_joints}-joint firmware"
     if quiet:
         cmd.append("-s")
     try:
@@ -64,23 +80,27 @@ def build_firmware(variant: str = "host", quiet: bool = True) -> Path:
     if res.returncode != 0:
         tail = "\n".join((res.stdout + res.stderr).strip().splitlines()[-25:])
         raise FirmwareBuildError(f"{what} build failed ({' '.join(cmd)}):\n{tail}")
-    return FIRMWARE_DIR / "build" / variant / binary
+    return build_dir(variant, n_joints) / binary
 
 
-def resolve_firmware(spec: str | Path | None) -> Path:
+def resolve_firmware(spec: str | Path | None, n_joints: int = DEFAULT_JOINTS) -> Path:
     """``None``/``native`` -> the optimised host build, ``native-asan`` ->
     the sanitizer build, ``inproc`` -> the core's shared library (all built when
     missing or stale), ``qemu``, ``qemu-uart`` or ``PATH.elf`` -> a launcher of the ARM
-    build under QEMU, else a path."""
+    build under QEMU, else a path. ``n_joints``: the device's joint count, which picks the
+    build (``make NJ=<n>`` for any but 2; a QEMU target is the 2-joint build only)."""
     if spec in (None, "native"):
-        return build_firmware("host")
+        return build_firmware("host", n_joints=n_joints)
     if spec == "inproc":
-        return build_firmware("host").parent / "libfwcore.so"
+        return build_firmware("host", n_joints=n_joints).parent / "libfwcore.so"
     if spec == "native-asan":
-        return build_firmware("host-asan")
+        return build_firmware("host-asan", n_joints=n_joints)
     from rig import targets  # qemu, qemu-uart, PATH.elf: the ARM build under QEMU (rig/targets.py)
 
     if targets.is_target(spec):
+        if n_joints != DEFAULT_JOINTS:
+            raise FirmwareError(f"firmware {spec}: the ARM build is the orthosis's {DEFAULT_JOINTS}-joint "
+                                f"firmware; a {n_joints}-joint device runs on native, native-asan or inproc")
         return targets.resolve_target(spec)
     p = Path(spec)
     if not p.is_file() or not os.access(p, os.X_OK):
@@ -107,7 +127,8 @@ def firmware_link_url(spec: str | Path | None, url: str) -> str:
     return url
 
 
-def start_on_link(link: object, spec: str | Path | None, stderr_path: Path | None) -> FirmwareProcess | None:
+def start_on_link(link: object, spec: str | Path | None, stderr_path: Path | None,
+                  n_joints: int = DEFAULT_JOINTS) -> FirmwareProcess | None:
     """Firmware ``spec`` started on ``link``: a pty's slave (``--device``) or a datagram
     link's socket (``--dgram-fd``, the ARM build under QEMU); None for any other link
     (a real board runs its own)."""
@@ -115,10 +136,10 @@ def start_on_link(link: object, spec: str | Path | None, stderr_path: Path | Non
     from firmware_link.links import PtyLink
 
     if isinstance(link, DatagramLink):
-        return FirmwareProcess([str(resolve_firmware(spec)), "--dgram-fd", str(link.peer_fd)],
+        return FirmwareProcess([str(resolve_firmware(spec, n_joints)), "--dgram-fd", str(link.peer_fd)],
                                stderr_path=stderr_path, pass_fds=(link.peer_fd,))
     if isinstance(link, PtyLink):
-        return FirmwareProcess([str(resolve_firmware(spec)), "--device", link.slave_path],
+        return FirmwareProcess([str(resolve_firmware(spec, n_joints)), "--device", link.slave_path],
                                stderr_path=stderr_path)
     return None
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_link.catalogue import load_catalogue
+from firmware_link.catalogue import Catalogue, load_catalogue
 from firmware_link.errors import LinkUrlError
 from rig.conditions import ConditionError, parse_condition, unreported
 from rig.criteria import Criterion, CriterionError, parse_criterion, signals_named
@@ -38,8 +38,9 @@ from rig.errors import RigError, ScenarioError
 from rig.faults import GRAMMAR, Fault, FaultError, parse_fault
 from rig.presets import CONTROLLERS, PRESETS, preset_params
 from sim.fixtures import POSTURES, PROFILES
+from sim.urdf import device_joints, mass_and_reach
 from virtual_device import Profile, ProfileError, load_profile
-from virtual_device.profile import PROFILE_DIR
+from virtual_device.profile import PROFILE_DIR, check_joints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "lateral_bending.toml"
@@ -56,9 +57,13 @@ class ControllerConfig:
     backemf_comp: bool = True
     differentiator: str = "fd"  # "fd" filtered finite difference, "sta" super-twisting
 
-    def firmware_params(self) -> dict[str, float]:
+    def firmware_params(self, n_joints: int = 2) -> dict[str, float]:
+        """The PARAMs for a device of ``n_joints`` joints (rig/presets.py preset_params)."""
         out = {"SPEED_FILTER_HZ": 25.0}
-        out.update(preset_params(self.name, self.preset))
+        try:
+            out.update(preset_params(self.name, self.preset, n_joints, self.params))
+        except ValueError as err:
+            raise ScenarioError(f"controller.preset: {err}") from None
         if self.speed_filter_hz is not None:
             out["SPEED_FILTER_HZ"] = self.speed_filter_hz
         out.update(BACKEMF_COMP=1.0 if self.backemf_comp else 0.0,
@@ -95,10 +100,10 @@ class Scenario:
     firmware: FirmwareConfig
     controller: ControllerConfig
     steepness: float
-    waypoints: list[tuple[float, float, float]]  # (s, deg, deg)
+    waypoints: list[tuple[float, ...]]  # (s, q1 deg, ..., qN deg)
     shape: str
     fixtures: list[FixtureConfig]
-    initial_q_deg: tuple[float, float]
+    initial_q_deg: tuple[float, ...]
     max_rmse_deg: float | None
     faults: list[Fault] = field(default_factory=list)
     criteria: list[Criterion] = field(default_factory=list)
@@ -154,14 +159,13 @@ class _Reader:
                             lambda v: isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi,
                             f"an integer from {lo} to {hi}"))
 
-    def pair(self, key: str, default: Any, lo: float | None = None) -> tuple[float, float]:
+    def angles(self, key: str, default: Any, n: int) -> tuple[float, ...]:
         def ok(v: Any) -> bool:
-            return (isinstance(v, list) and len(v) == 2
+            return (isinstance(v, list) and len(v) == n
                     and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                            and (lo is None or x >= lo) for x in v))
-        v = self.get(key, default, ok, "a list of 2 numbers, one per joint"
-                     + (f", each >= {lo}" if lo is not None else ""))
-        return (float(v[0]), float(v[1]))
+                            for x in v))
+        v = self.get(key, default, ok, f"a list of {n} number{'s' if n != 1 else ''}, one per joint")
+        return tuple(float(x) for x in v)
 
     def string(self, key: str, default: Any, choices: tuple[str, ...] | None = None) -> str:
         exp = f"one of {', '.join(repr(c) for c in choices)}" if choices else "a string"
@@ -270,6 +274,21 @@ def wire_range(message: str, signal: str) -> tuple[float, float]:
 SIM_MAX_JOINT_VELOCITY = 100.0
 
 
+def device_catalogue(n_joints: int) -> Catalogue:
+    """The message catalogue for a device of ``n_joints`` joints: firmware_link's
+    ``catalogue_for_joints(n)`` where it exists; without it, today's 2-joint catalogue for 2 and
+    one ScenarioError line for any other count."""
+    from firmware_link import catalogue as fc
+
+    for_joints = getattr(fc, "catalogue_for_joints", None)
+    if for_joints is not None:
+        return for_joints(n_joints)  # type: ignore[no-any-return]
+    if n_joints == 2:
+        return load_catalogue()
+    raise ScenarioError(f"a {n_joints}-joint device needs the {n_joints}-joint message catalogue "
+                        f"(firmware_link.catalogue.catalogue_for_joints), which this tree does not have")
+
+
 def sim_limits(profile: Profile, rate_hz: int) -> dict[str, float]:
     """What the simulation can integrate at this tick rate (estimates, derived here).
 
@@ -279,24 +298,25 @@ def sim_limits(profile: Profile, rate_hz: int) -> dict[str, float]:
       profile: 2e5 N/m stays stable, 1e6 N/m does not);
     - force: one tick's impulse F dt must not move the mass faster than the simulation's
       joint-velocity clamp lets the head's centre move, F <= m v_max r / dt.
+
+    m and r: sim/urdf.py mass_and_reach (the orthosis's head and frame, or a URDF file's links).
     """
-    m = profile.number("geometry.head_mass", positive=True) + profile.number("geometry.frame_mass",
-                                                                             min_value=0)
-    r = profile.number("geometry.head_com_height", positive=True)
+    m, r = mass_and_reach(profile)
     dt = 1.0 / rate_hz
     return {"stiffness": m / dt**2, "force": m * SIM_MAX_JOINT_VELOCITY * r / dt}
 
 
-def joint_range(profile: Profile) -> tuple[tuple[float, float], tuple[float, float]]:
-    """(lo, hi) in degrees of q1 and q2: the profile's end stops."""
+def joint_range(profile: Profile) -> list[tuple[float, float]]:
+    """(lo, hi) in degrees of q1..qN: the profile's end stops."""
     out = []
-    for key in ("geometry.q1_limits", "geometry.q2_limits"):
+    for j in range(1, len(profile.joints) + 1):
+        key = f"geometry.q{j}_limits"
         lo, hi = profile.vector(key, 2)
         if not lo < hi:
             raise ProfileError(f"{profile.path}: {key}: expected [low, high] with low < high, got "
                                f"{[lo, hi]}")
         out.append((lo, hi))
-    return out[0], out[1]
+    return out
 
 
 #: profile parameters whose range the models assume but do not check (a fraction above 1 makes
@@ -330,7 +350,9 @@ def check_profile(where: str, prof: Profile) -> None:
                 why = f" (SENSOR.adc_pot1 carries {wire_bits} bits)" if key == "adc.bits" else ""
                 raise ProfileError(f"{prof.path}: {key}: expected an integer from 1 to {top}{why}, "
                                    f"got {v!r}")
-        stops = dict(zip(("q1", "q2"), joint_range(prof), strict=True))
+        check_joints(prof)
+        device_joints(prof)
+        stops = {f"q{j}": r for j, r in enumerate(joint_range(prof), start=1)}
         for q, (s_lo, s_hi) in stops.items():
             key = f"firmware.{q}_soft_limits"
             if key not in prof.params:
@@ -483,7 +505,8 @@ def load_scenario(path: str | Path) -> Scenario:
     preset = c.string("preset", "tuned", tuple(PRESETS[cname]))
     raw_params = c.get("params", {}, lambda v: isinstance(v, dict),
                        "a table of firmware parameters, NAME = number")
-    known = load_catalogue().choices("PARAM", "param_id")
+    n_joints = len(prof.joints)
+    known = device_catalogue(n_joints).choices("PARAM", "param_id")
     lo, hi = wire_range("PARAM", "value")
     overrides: dict[str, float] = {}
     for key, v in raw_params.items():
@@ -511,13 +534,14 @@ def load_scenario(path: str | Path) -> Scenario:
 
     def wp_ok(v: Any) -> bool:
         return isinstance(v, list) and 1 <= len(v) <= 64 and all(
-            isinstance(w, list) and len(w) == 3
+            isinstance(w, list) and len(w) == n_joints + 1
             and all(isinstance(x, int | float) and not isinstance(x, bool) for x in w) for w in v)
 
-    wps_raw = t.get("waypoints", [[0.0, 0.0, 0.0]], wp_ok,
-                    "a list of 1 to 64 waypoints [t_s, q1_deg, q2_deg]")
+    wps_raw = t.get("waypoints", [[0.0] * (n_joints + 1)], wp_ok,
+                    f"a list of 1 to 64 waypoints [t_s, {', '.join(angle_names(n_joints))}]"
+                    + (f" ({prof.name}: {n_joints} joint{'s' if n_joints != 1 else ''})" if n_joints != 2 else ""))
     t.done()
-    wps = [(float(w[0]), float(w[1]), float(w[2])) for w in wps_raw]
+    wps = [tuple(float(x) for x in w) for w in wps_raw]
     for i in range(1, len(wps)):
         if wps[i][0] <= wps[i - 1][0]:
             raise ScenarioError(
@@ -602,7 +626,7 @@ def load_scenario(path: str | Path) -> Scenario:
             raise ScenarioError(f"{p}: {where}: {why}; run it with ASMC or FSMC, or check another signal")
 
     ini = _Reader(p, "initial", data.get("initial", {}))
-    q0 = ini.pair("q_deg", [0.0, 0.0])
+    q0 = ini.angles("q_deg", [0.0] * n_joints, n_joints)
     ini.done()
     check_angles(p, prof, q0, wps)
 
@@ -649,16 +673,30 @@ def _fixture_range(key: str, lims: dict[str, float], rate: int) -> tuple[float |
     return 0.0, DURATION[1], False
 
 
-def check_angles(p: Path | str, prof: Profile, q0: tuple[float, float],
-                 wps: list[tuple[float, float, float]]) -> None:
-    """Initial angles and waypoints inside the profile's joint range (and the wire's)."""
+def angle_names(n: int) -> list[str]:
+    """The waypoint's angle columns: q1_deg .. qN_deg."""
+    return [f"q{j}_deg" for j in range(1, n + 1)]
+
+
+def check_angles(p: Path | str, prof: Profile, q0: tuple[float, ...],
+                 wps: list[tuple[float, ...]]) -> None:
+    """Initial angles and waypoints inside the profile's joint range (and the wire's), one angle
+    per joint."""
     w_lo, w_hi = wire_range("WAYPOINT", "q1")
-    (a_lo, a_hi), (b_lo, b_hi) = joint_range(prof)
-    rng = f"q1 {a_lo:g}..{a_hi:g}, q2 {b_lo:g}..{b_hi:g} deg ({prof.name})"
-    if not (a_lo <= q0[0] <= a_hi and b_lo <= q0[1] <= b_hi):
+    stops = joint_range(prof)
+    n = len(stops)
+    rng = f"{', '.join(f'q{j} {lo:g}..{hi:g}' for j, (lo, hi) in enumerate(stops, start=1))} deg ({prof.name})"
+    if len(q0) != n:
+        raise ScenarioError(f"{p}: initial.q_deg: {len(q0)} angles, but {prof.name} has {n} joint"
+                            f"{'s' if n != 1 else ''}: one per joint")
+    if not all(lo <= x <= hi for x, (lo, hi) in zip(q0, stops, strict=True)):
         raise ScenarioError(f"{p}: initial.q_deg: {show(list(q0))} is outside the joint range, {rng}")
     for i, w in enumerate(wps):
-        if not (a_lo <= w[1] <= a_hi and b_lo <= w[2] <= b_hi and w_lo <= min(w[1:]) <= max(w[1:]) <= w_hi):
+        if len(w) != n + 1:
+            raise ScenarioError(f"{p}: therapy.waypoints[{i}]: {len(w) - 1} angles, but {prof.name} has {n} "
+                                f"joint{'s' if n != 1 else ''}: [t_s, {', '.join(angle_names(n))}]")
+        if not (all(lo <= x <= hi for x, (lo, hi) in zip(w[1:], stops, strict=True))
+                and w_lo <= min(w[1:]) <= max(w[1:]) <= w_hi):
             raise ScenarioError(f"{p}: therapy.waypoints[{i}]: angles {show(list(w[1:]))} are outside the "
                                 f"joint range, {rng}")
 

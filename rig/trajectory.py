@@ -22,65 +22,71 @@ def _sig(x: float) -> float:
 
 
 class SigmoidTrajectory:
-    """Waypoints (t_s, q1_rad, q2_rad) and steepness ``a``; ``shape = "cosine"``
-    gives half-cosine segments instead (a sinusoid between its extrema)."""
+    """Waypoints (t_s, q1_rad, ..., qN_rad), N joints (every waypoint the same N), and steepness
+    ``a``; ``shape = "cosine"`` gives half-cosine segments instead (a sinusoid between its
+    extrema)."""
 
-    def __init__(self, waypoints: Sequence[tuple[float, float, float]], steepness: float = 10.0,
+    def __init__(self, waypoints: Sequence[Sequence[float]], steepness: float = 10.0,
                  shape: str = "sigmoid") -> None:
         if shape not in ("sigmoid", "cosine"):
             raise ValueError(f"trajectory shape must be 'sigmoid' or 'cosine', got {shape!r}")
         self.shape = shape
         if not waypoints:
             raise ValueError("a trajectory needs at least one waypoint")
+        widths = {len(w) for w in waypoints}
+        if len(widths) != 1 or min(widths) < 2:
+            raise ValueError(f"waypoints are (t, q1, ..., qN) with one N for all, got lengths {sorted(widths)}")
         ts = [w[0] for w in waypoints]
         if any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError("waypoint times must be strictly increasing")
         if steepness <= 0:
             raise ValueError(f"steepness must be > 0, got {steepness}")
         self.waypoints = [tuple(float(x) for x in w) for w in waypoints]
+        #: the number of joints
+        self.n = len(self.waypoints[0]) - 1
+        self._js = range(1, self.n + 1)
+        self._zero = (0.0,) * self.n
         self.times = ts
         self.a = float(steepness)
         self._lo = _sig(-0.5 * self.a)
         self._span = _sig(0.5 * self.a) - self._lo
 
-    def __call__(self, t: float) -> tuple[tuple[float, float], tuple[float, float]]:
-        """((q1, q2), (dq1, dq2)) at time t (rad, rad/s)."""
+    def __call__(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """((q1..qN), (dq1..dqN)) at time t (rad, rad/s)."""
         wps = self.waypoints
+        js = self._js
         if t <= self.times[0]:
-            w = wps[0]
-            return (w[1], w[2]), (0.0, 0.0)
+            return wps[0][1:], self._zero
         k = bisect.bisect_right(self.times, t) - 1
         if k >= len(wps) - 1:
-            w = wps[-1]
-            return (w[1], w[2]), (0.0, 0.0)
+            return wps[-1][1:], self._zero
         w0, w1 = wps[k], wps[k + 1]
         period = w1[0] - w0[0]
         u = (t - w0[0]) / period
-        d1, d2 = w1[1] - w0[1], w1[2] - w0[2]
+        d = [w1[j] - w0[j] for j in js]
         if self.shape == "cosine":
             frac = 0.5 * (1.0 - math.cos(math.pi * u))
             rate = 0.5 * math.pi * math.sin(math.pi * u) / period
-            return (w0[1] + d1 * frac, w0[2] + d2 * frac), (d1 * rate, d2 * rate)
-        s = _sig(self.a * (u - 0.5))
-        frac = (s - self._lo) / self._span
-        rate = s * (1.0 - s) * self.a / (self._span * period)
-        return (w0[1] + d1 * frac, w0[2] + d2 * frac), (d1 * rate, d2 * rate)
+        else:
+            s = _sig(self.a * (u - 0.5))
+            frac = (s - self._lo) / self._span
+            rate = s * (1.0 - s) * self.a / (self._span * period)
+        return (tuple(w0[j] + dj * frac for j, dj in zip(js, d, strict=True)),
+                tuple(dj * rate for dj in d))
 
-    def position(self, t: float) -> tuple[float, float]:
-        """(q1, q2) at time t: ``self(t)[0]`` without the rates, the same floats (the tick
+    def position(self, t: float) -> tuple[float, ...]:
+        """(q1..qN) at time t: ``self(t)[0]`` without the rates, the same floats (the tick
         record's reference, once a tick)."""
         wps = self.waypoints
         if t <= self.times[0]:
-            w = wps[0]
-            return (w[1], w[2])
+            return wps[0][1:]
         k = bisect.bisect_right(self.times, t) - 1
         if k >= len(wps) - 1:
-            w = wps[-1]
-            return (w[1], w[2])
+            return wps[-1][1:]
         w0, w1 = wps[k], wps[k + 1]
         u = (t - w0[0]) / (w1[0] - w0[0])
         if self.shape == "cosine":
             frac = 0.5 * (1.0 - math.cos(math.pi * u))
         else:
             frac = (1.0 / (1.0 + math.exp(-(self.a * (u - 0.5)))) - self._lo) / self._span
-        return (w0[1] + (w1[1] - w0[1]) * frac, w0[2] + (w1[2] - w0[2]) * frac)
+        return tuple(w0[j] + (w1[j] - w0[j]) * frac for j in self._js)
