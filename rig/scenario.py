@@ -537,9 +537,9 @@ def load_scenario(path: str | Path) -> Scenario:
             isinstance(w, list) and len(w) == n_joints + 1
             and all(isinstance(x, int | float) and not isinstance(x, bool) for x in w) for w in v)
 
+    joints_text = f" ({prof.name}: {n_joints} joint{'s' if n_joints != 1 else ''})" if n_joints != 2 else ""
     wps_raw = t.get("waypoints", [[0.0] * (n_joints + 1)], wp_ok,
-                    f"a list of 1 to 64 waypoints [t_s, {', '.join(angle_names(n_joints))}]"
-                    + (f" ({prof.name}: {n_joints} joint{'s' if n_joints != 1 else ''})" if n_joints != 2 else ""))
+                    f"a list of 1 to 64 waypoints [t_s, {', '.join(angle_names(n_joints))}]{joints_text}")
     t.done()
     wps = [tuple(float(x) for x in w) for w in wps_raw]
     for i in range(1, len(wps)):
@@ -685,7 +685,8 @@ def check_angles(p: Path | str, prof: Profile, q0: tuple[float, ...],
     w_lo, w_hi = wire_range("WAYPOINT", "q1")
     stops = joint_range(prof)
     n = len(stops)
-    rng = f"{', '.join(f'q{j} {lo:g}..{hi:g}' for j, (lo, hi) in enumerate(stops, start=1))} deg ({prof.name})"
+    each = ", ".join(f"q{j} {lo:g}..{hi:g}" for j, (lo, hi) in enumerate(stops, start=1))
+    rng = f"{each} deg ({prof.name})"
     if len(q0) != n:
         raise ScenarioError(f"{p}: initial.q_deg: {len(q0)} angles, but {prof.name} has {n} joint"
                             f"{'s' if n != 1 else ''}: one per joint")

@@ -35,7 +35,8 @@ class SigmoidTrajectory:
             raise ValueError("a trajectory needs at least one waypoint")
         widths = {len(w) for w in waypoints}
         if len(widths) != 1 or min(widths) < 2:
-            raise ValueError(f"waypoints are (t, q1, ..., qN) with one N for all, got lengths {sorted(widths)}")
+            raise ValueError(f"waypoints are (t, q1, ..., qN) with one N for all, got lengths "
+                             f"{sorted(widths)}")
         ts = [w[0] for w in waypoints]
         if any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError("waypoint times must be strictly increasing")

@@ -234,18 +234,21 @@ def mass_and_reach(profile: Profile) -> tuple[float, float]:
     root = ET.parse(path).getroot()
     children = {el.find("child").get("link") for el in root.findall("joint")}  # type: ignore[union-attr]
     mass = reach = 0.0
-    for link in root.findall("link"):
-        if link.get("name") not in children:
-            continue
-        m = link.find("inertial/mass")
-        mass += float(m.get("value", "0")) if m is not None else 0.0
-        o = link.find("inertial/origin")
-        if o is not None:
-            reach = max(reach, math.hypot(*(float(x) for x in o.get("xyz", "0 0 0").split())))
-    for el in root.findall("joint")[1:]:
-        o = el.find("origin")
-        if o is not None:
-            reach += math.hypot(*(float(x) for x in o.get("xyz", "0 0 0").split()))
+    try:
+        for link in root.findall("link"):
+            if link.get("name") not in children:
+                continue
+            mel = link.find("inertial/mass")
+            mass += float(mel.get("value", "0")) if mel is not None else 0.0
+            o = link.find("inertial/origin")
+            if o is not None:
+                reach = max(reach, math.hypot(*(float(x) for x in o.get("xyz", "0 0 0").split())))
+        for el in root.findall("joint")[1:]:
+            o = el.find("origin")
+            if o is not None:
+                reach += math.hypot(*(float(x) for x in o.get("xyz", "0 0 0").split()))
+    except ValueError:
+        raise ProfileError(f"{path}: a link's <mass value> or an <origin xyz> is not a number") from None
     if mass <= 0.0 or reach <= 0.0:
         raise ProfileError(f"{path}: the moving links have no mass or no extent (mass {mass:g} kg, "
                            f"reach {reach:g} m); give each link an <inertial>")
