@@ -14,7 +14,8 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 
 def _sig(x: float) -> float:
@@ -47,6 +48,11 @@ class SigmoidTrajectory:
         self.n = len(self.waypoints[0]) - 1
         self._js = range(1, self.n + 1)
         self._zero = (0.0,) * self.n
+        # w0 + (w1 - w0) frac per joint, straight-line for this N (once a tick in the record)
+        ns: dict[str, Any] = {}
+        exec("def mix(w0, w1, frac):\n    return ("
+             + "".join(f"w0[{j}] + (w1[{j}] - w0[{j}]) * frac, " for j in self._js) + ")\n", ns)
+        self._mix: Callable[[tuple[float, ...], tuple[float, ...], float], tuple[float, ...]] = ns["mix"]
         self.times = ts
         self.a = float(steepness)
         self._lo = _sig(-0.5 * self.a)
@@ -90,4 +96,4 @@ class SigmoidTrajectory:
             frac = 0.5 * (1.0 - math.cos(math.pi * u))
         else:
             frac = (1.0 / (1.0 + math.exp(-(self.a * (u - 0.5)))) - self._lo) / self._span
-        return tuple(w0[j] + (w1[j] - w0[j]) * frac for j in self._js)
+        return self._mix(w0, w1, frac)

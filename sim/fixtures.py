@@ -375,8 +375,8 @@ class Patient(Fixture):
     def force(self, point_world: Vec3, t: float) -> Vec3:
         return (0.0, 0.0, 0.0)
 
-    def joint_torque(self, q: tuple[float, float], dq: tuple[float, float],
-                     gravity: tuple[float, float], t: float) -> tuple[float, float]:
+    def joint_torque(self, q: tuple[float, ...], dq: tuple[float, ...],
+                     gravity: tuple[float, ...], t: float) -> tuple[float, float]:
         """The neck's torque on the head (N.m per joint); ``gravity`` the head's gravity torque."""
         n = self.neck
         out = [-n.stiffness[j] * q[j] - n.damping[j] * dq[j] for j in (0, 1)]

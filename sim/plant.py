@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pybullet as pb
 
@@ -90,6 +92,11 @@ class Plant:
     gui
         Open PyBullet's GUI instead of DIRECT.
     """
+
+    #: joint angles (rad), speeds (rad/s) and friction torques (N.m) at the end of the last step
+    q: tuple[float, ...]
+    dq: tuple[float, ...]
+    tau_friction: tuple[float, ...]
 
     def __init__(self, profile: Profile, dt: float, gui: bool = False,
                  fixtures: list[Fixture] | None = None) -> None:
@@ -165,6 +172,8 @@ class Plant:
         self._tau_ext = self._zero_tau
         self._tau_motor = self._zero_tau
         self._neck = self._zero_tau  # a patient's neck torques this step (applied, not through the gears)
+        self.dq = self._zero_tau
+        self._compile()
         self._read()
 
     def _add_axis_inertia(self, joint: int, inertia: float, file: Path) -> None:
@@ -192,33 +201,56 @@ class Plant:
                              f"({', '.join(self.link_index)})")
         self.fixtures.append((fixture, self.link_index[fixture.link]))
 
-    def _apply_joint_motors(self, tau: tuple[float, ...] | None = None) -> tuple[float, ...]:
-        """Set this step's friction range for the drive torques ``tau``; return them with the bias
-        (GearLosses.limit_and_bias, unrolled for the 1 kHz path)."""
-        if tau is None:
-            tau = self._zero_tau
-        forces = [0.0] * self.n
-        out = [0.0] * self.n
+    def _compile(self) -> None:
+        """This device's per-tick code, straight-line over its N joints (as rig/tickpath.py
+        compiles the loop's): ``_apply_joint_motors`` and ``_read``."""
+        ns: dict[str, Any] = {"pb": pb, "exp": math.exp, "plant": self, "body": self.body,
+                              "joints": self.joints, "cid": self._cid, "bias": self._bias,
+                              "locked": self._locked, "scale": self._friction_scale, "zeros": self._zeros,
+                              "zero": self._zero_tau, "VEL": pb.VELOCITY_CONTROL,
+                              "set_motors": pb.setJointMotorControlArray, "states": pb.getJointStates}
+        js = range(self.n)
+        lines = ["def apply(tau=None):",
+                 "    if tau is None:",
+                 "        tau = zero",
+                 "    dq = plant.dq"]
         for j, gl in enumerate(self.joint_losses):
-            t = tau[j]
-            if self._locked[j]:
-                forces[j], self._bias[j], out[j] = 1e3, 0.0, t
-                continue
-            a = t if t >= 0.0 else -t
-            fwd = (1.0 - gl.eta) * a
-            back = (1.0 / gl.eta_back - 1.0) * a if gl.eta_back > 0.0 else 1e3
-            x = self.dq[j] / gl.stribeck_velocity
-            c = self._friction_scale[j] * gl.coulomb * (1.0 + (gl.stiction_ratio - 1.0) * math.exp(-x * x))
-            bias = 0.5 * (back - fwd)
-            if t < 0.0:
-                bias = -bias
-            forces[j] = c + 0.5 * (fwd + back)
-            self._bias[j] = bias
-            out[j] = t + bias
-        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
-                                     targetVelocities=self._zeros, forces=forces,
-                                     physicsClientId=self._cid)
-        return tuple(out)
+            # the constants of GearLosses.limit_and_bias, computed once as the loop computed them
+            ns[f"FWD{j}"] = 1.0 - gl.eta
+            ns[f"BACK{j}"] = 1.0 / gl.eta_back - 1.0 if gl.eta_back > 0.0 else None
+            ns[f"EX{j}"] = gl.stiction_ratio - 1.0
+            ns[f"WS{j}"] = gl.stribeck_velocity
+            ns[f"C{j}"] = gl.coulomb
+            back = f"BACK{j} * a" if gl.eta_back > 0.0 else "1e3"
+            lines += [f"    t = tau[{j}]",
+                      f"    if locked[{j}]:",
+                      f"        f{j}, bias[{j}], o{j} = 1e3, 0.0, t",
+                      "    else:",
+                      "        a = t if t >= 0.0 else -t",
+                      f"        fwd = FWD{j} * a",
+                      f"        back = {back}",
+                      f"        x = dq[{j}] / WS{j}",
+                      f"        c = scale[{j}] * C{j} * (1.0 + EX{j} * exp(-x * x))",
+                      "        b = 0.5 * (back - fwd)",
+                      "        if t < 0.0:",
+                      "            b = -b",
+                      f"        f{j} = c + 0.5 * (fwd + back)",
+                      f"        bias[{j}] = b",
+                      f"        o{j} = t + b"]
+        lines += [f"    set_motors(body, joints, VEL, targetVelocities=zeros, "
+                  f"forces=[{', '.join(f'f{j}' for j in js)}], physicsClientId=cid)",
+                  f"    return ({''.join(f'o{j}, ' for j in js)})",
+                  "def read():",
+                  "    s = states(body, joints, physicsClientId=cid)",
+                  f"    plant.q = ({''.join(f's[{j}][0], ' for j in js)})",
+                  f"    plant.dq = ({''.join(f's[{j}][1], ' for j in js)})",
+                  f"    plant.tau_friction = ({''.join(f's[{j}][3] + bias[{j}], ' for j in js)})"]
+        exec("\n".join(lines) + "\n", ns)
+        #: _apply_joint_motors(tau): set this step's friction range for the drive torques ``tau``
+        #: (none: zero); return them with the bias (GearLosses.limit_and_bias, unrolled)
+        self._apply_joint_motors: Callable[..., tuple[float, ...]] = ns["apply"]
+        #: _read(): q, dq and tau_friction from the physics
+        self._read: Callable[[], None] = ns["read"]
 
     def set_friction_scale(self, j: int, k: float) -> None:
         """No-load Coulomb friction of joint j times k (a worn or jammed gearbox)."""
@@ -255,12 +287,6 @@ class Plant:
                 self._gear_speed[j] = v
                 out[j] = 0.0
         return tuple(out)
-
-    def _read(self) -> None:
-        s = pb.getJointStates(self.body, self.joints, physicsClientId=self._cid)
-        self.q = tuple(x[0] for x in s)
-        self.dq = tuple(x[1] for x in s)
-        self.tau_friction = tuple(x[3] + b for x, b in zip(s, self._bias, strict=True))
 
     def reset(self, q: tuple[float, ...], dq: tuple[float, ...] | None = None) -> None:
         for j, v, w in zip(self.joints, q, dq if dq is not None else self._zero_tau, strict=True):

@@ -8,8 +8,9 @@ cur1..curN.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -94,7 +95,7 @@ class VirtualDevice:
             ))
         self._ripple = self._ripples[0]
         self._vnh = current_source == "vnh5019"
-        self._pots = [hw.pot.counts for hw in self.joints]
+        self._compile_sample()
 
     def actuate(self, duty: Sequence[float], enable: Sequence[bool],
                 omega: Sequence[float]) -> tuple[float, ...]:
@@ -117,21 +118,26 @@ class VirtualDevice:
         rng = self._phase_rng
         return self.pwm_phase if rng is None else float(rng.random())
 
-    def sample(self, q: Sequence[float]) -> tuple[int, ...]:
-        """The 2N ADC channels at this instant: pot1..potN, cur1..curN. The currents are the
-        motor model's (period-averaged) current plus the PWM ripple at the sampling phase."""
-        phase = self.sample_phase()
-        curs = []
+    def _compile_sample(self) -> None:
+        """``sample`` straight-line over this device's joints (once a tick on the loop's path)."""
+        ns: dict[str, Any] = {"sample_phase": self.sample_phase, "ripple": self.ripple,
+                              "adc_counts": self.adc.counts}
+        js = range(len(self.joints))
+        lines = ["def sample(q):", "    phase = sample_phase()"]
         for j, hw in enumerate(self.joints):
-            m = hw.motor
-            i = m.current
-            if i != 0.0 and m.voltage != 0.0:
-                i += self.ripple(m.voltage, phase, j)
-            if self._vnh:
-                curs.append(self.adc.counts(hw.bridge.sense_voltage(i, i != 0.0)))
-            else:
-                curs.append(hw.current_sensor.counts(i))
-        return (*(c(x) for c, x in zip(self._pots, q, strict=True)), *curs)
+            ns[f"m{j}"], ns[f"pot{j}"] = hw.motor, hw.pot.counts
+            ns[f"cur{j}"], ns[f"sense{j}"] = hw.current_sensor.counts, hw.bridge.sense_voltage
+            count = f"adc_counts(sense{j}(i, i != 0.0))" if self._vnh else f"cur{j}(i)"
+            lines += [f"    i = m{j}.current",
+                      f"    if i != 0.0 and m{j}.voltage != 0.0:",
+                      f"        i += ripple(m{j}.voltage, phase, {j})",
+                      f"    c{j} = {count}"]
+        pots, curs = "".join(f"pot{j}(q[{j}]), " for j in js), "".join(f"c{j}, " for j in js)
+        lines.append(f"    return ({pots}{curs})")
+        exec("\n".join(lines) + "\n", ns)
+        #: sample(q) -> the 2N ADC channels at this instant: pot1..potN, cur1..curN. The currents
+        #: are the motor model's (period-averaged) current plus the PWM ripple at the sampling phase
+        self.sample: Callable[[Sequence[float]], tuple[int, ...]] = ns["sample"]
 
     def status_bits(self) -> int:
         """SENSOR.status: bit j set while bridge j's DIAG pin is asserted."""
