@@ -80,7 +80,11 @@ def build_firmware(variant: str = "host", quiet: bool = True, n_joints: int = DE
     if res.returncode != 0:
         tail = "\n".join((res.stdout + res.stderr).strip().splitlines()[-25:])
         raise FirmwareBuildError(f"{what} build failed ({' '.join(cmd)}):\n{tail}")
-    return build_dir(variant, n_joints) / binary
+    out = build_dir(variant, n_joints) / binary
+    if n_joints != DEFAULT_JOINTS and not out.is_file():
+        raise FirmwareBuildError(f"{' '.join(cmd)} built no {out}: this firmware tree has no "
+                                 f"{n_joints}-joint build (firmware/Makefile NJ=<n>)")
+    return out
 
 
 def resolve_firmware(spec: str | Path | None, n_joints: int = DEFAULT_JOINTS) -> Path:

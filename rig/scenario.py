@@ -448,8 +448,11 @@ SECTIONS = ("scenario", "firmware", "controller", "therapy", "fixtures", "faults
             "criteria")
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Parse and validate a scenario file."""
+def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenario:
+    """Parse and validate a scenario file; with ``profile`` (``--profile PATH``), against that
+    profile instead of the file's ``scenario.profile``: a device of another joint count has
+    waypoints and initial angles of its own length, which the file's profile would refuse.
+    (:func:`apply_overrides` still checks the run against it, as for any ``--profile``.)"""
     p = Path(path)
     if not _is_file(p):
         cand = SCENARIO_DIR / f"{path}.toml"
@@ -479,8 +482,16 @@ def load_scenario(path: str | Path) -> Scenario:
                description)
     duration = s.number("duration", _REQUIRED, *DURATION)
     seed = s.integer("seed", 0, *SEED)
-    profile = s.string("profile", "cervical_orthosis")
-    prof = resolve_profile(p, profile)
+    profile_name = s.string("profile", "cervical_orthosis")
+    if profile is None:
+        prof = resolve_profile(p, profile_name)
+    else:
+        try:
+            prof = load_profile(Path(profile))
+        except ProfileError as err:
+            raise ScenarioError(f"--profile: {err}") from None
+        check_runnable("--profile", prof)
+        check_profile("--profile", prof)
     rate = s.integer("tick_rate_hz", 1000, 1, 10000)
     current_sensor = s.string("current_sensor", "phidgets", ("phidgets", "vnh5019"))
     s.done()
@@ -642,7 +653,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
     return Scenario(
         path=p, text=text, name=name, description=description, duration=duration, seed=seed,
-        profile=profile, tick_rate_hz=rate, firmware=fw, controller=ctl, steepness=steep,
+        profile=profile_name if profile is None else str(profile), tick_rate_hz=rate, firmware=fw,
+        controller=ctl, steepness=steep,
         waypoints=wps, shape=shape, fixtures=fixtures, initial_q_deg=q0,
         max_rmse_deg=float(max_rmse) if max_rmse is not None else None, faults=faults,
         criteria=criteria, current_sensor=current_sensor, expected_violations=expected_violations,

@@ -11,6 +11,7 @@ from pathlib import Path
 import pybullet as pb
 import pytest
 
+from firmware_link.catalogue import PROTOCOL_VERSION, Catalogue
 from rig.errors import FirmwareBuildError, ScenarioError
 from rig.presets import preset_params
 from rig.scenario import ControllerConfig, check_angles, check_profile, check_runnable, sim_limits
@@ -373,17 +374,25 @@ def test_an_n_joint_trajectory_is_each_joint_on_its_own() -> None:
         SigmoidTrajectory([(0.0, 1.0), (1.0, 1.0, 2.0)])
 
 
-def test_a_device_of_n_joints_builds_the_nj_firmware(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_device_of_n_joints_builds_the_nj_firmware(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     from rig import processes
 
     ran: list[list[str]] = []
+    make_builds = {"yes": True}
 
     def fake_run(cmd: list[str], **_: object) -> subprocess.CompletedProcess[str]:
         ran.append(cmd)
+        nj = next((a[3:] for a in cmd if a.startswith("NJ=")), None)
+        if nj is not None and make_builds["yes"]:  # what firmware/Makefile NJ=<n> puts out
+            out = tmp_path / "build" / f"host-nj{nj}"
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "orthosis").touch()
+            (out / "libfwcore.so").touch()
         return subprocess.CompletedProcess(cmd, 0, "", "")
 
     monkeypatch.setattr(subprocess, "run", fake_run)
-    build = processes.FIRMWARE_DIR / "build"
+    monkeypatch.setattr(processes, "FIRMWARE_DIR", tmp_path)
+    build = tmp_path / "build"
     assert processes.build_firmware("host", n_joints=3) == build / "host-nj3" / "orthosis"
     assert "NJ=3" in ran[-1]
     assert processes.resolve_firmware("inproc", 1) == build / "host-nj1" / "libfwcore.so"
@@ -391,3 +400,100 @@ def test_a_device_of_n_joints_builds_the_nj_firmware(monkeypatch: pytest.MonkeyP
     assert not any(a.startswith("NJ=") for a in ran[-1])
     with pytest.raises(FirmwareBuildError, match="the ARM build is the orthosis's 2-joint firmware"):
         processes.build_firmware("qemu", n_joints=3)
+    make_builds["yes"] = False  # a Makefile that ignores NJ: said so, not a missing file later
+    with pytest.raises(FirmwareBuildError, match=r"NJ=5 -j2 -s built no .*host-nj5/orthosis: this firmware "
+                                                 r"tree has no 5-joint build"):
+        processes.build_firmware("host", n_joints=5)
+
+
+# -- with the generated catalogue (firmware_link.devicecat) ------------------------------------
+def test_what_the_handshake_sends_an_n_joint_device_is_in_its_catalogue(chain: Profile) -> None:
+    from firmware_link.catalogue import catalogue_for_joints
+    from rig.presets import PRESETS
+
+    for prof in (load_profile("one_joint_example"), chain):
+        n = prof.n_joints
+        names = set(VirtualDevice(prof, DT, 0).firmware_calibration()) | set(nominal_model(prof))
+        for controller, presets in PRESETS.items():
+            for preset in presets:
+                try:
+                    names |= set(preset_params(controller, preset, n))
+                except ValueError:  # a preset with gains that differ per joint: refused, tested above
+                    continue
+        known = set(catalogue_for_joints(n).choices("PARAM", "param_id"))
+        assert names <= known, sorted(names - known)
+        assert {f"Q{n}_MIN_DEG", f"POT{n}_ZERO_COUNTS", f"KP{n}", f"MODEL_M{n}"} <= names
+        assert f"KP{n + 1}" not in names
+
+
+class _Firmware:
+    """A link whose far end answers the handshake as the firmware does and keeps what it got."""
+
+    def __init__(self, cat: Catalogue) -> None:
+        self.cat = cat
+        self.url = "fake://"
+        self.sent: list[tuple[int, bytes]] = []
+        self.inbox: list[tuple[int, bytes]] = []
+
+    def send(self, frame_id: int, payload: bytes) -> None:
+        cat = self.cat
+        self.sent.append((frame_id, payload))
+        if frame_id == cat["HELLO"].frame_id:
+            self.inbox.append((cat["IDENT"].frame_id, cat.encode_physical("IDENT", {
+                "protocol_version": PROTOCOL_VERSION, "fw_major": 1, "fw_minor": 0, "fw_patch": 0,
+                "max_waypoints": 64, "controllers": 0, "capabilities": 0})))
+        elif frame_id == cat["CONFIG"].frame_id:
+            n = sum(1 for i, _ in self.sent if i == cat["PARAM"].frame_id)
+            self.inbox.append((cat["CONFIG_ACK"].frame_id, cat.encode_physical("CONFIG_ACK", {
+                "result": 0, "controller": 0, "control_period_ticks": 1, "params_received": n,
+                "bad_param_id": 0xFFFF, "bad_waypoint": 0xFF, "reserved": 0})))
+
+    def recv(self, timeout: float) -> list[tuple[int, bytes]]:
+        out, self.inbox = self.inbox, []
+        return out
+
+
+def test_the_handshake_sends_waypoints_of_n_angles() -> None:
+    from firmware_link.catalogue import catalogue_for_joints
+    from rig.errors import HandshakeError
+    from rig.handshake import LinkConfig, handshake
+
+    cat = catalogue_for_joints(3)
+    link = _Firmware(cat)
+    cfg = LinkConfig(controller="PID", control_period_ticks=1, link_timeout_ms=50, bad_frame_limit=10)
+    wps = [(0.0, 0.0, 0.1, -0.2), (1.5, 0.3, -0.4, 0.5)]
+    handshake(link, cat, cfg, {"KP3": 2.0}, wps, timeout=1.0)  # type: ignore[arg-type]
+    got = [cat.decode_physical(i, p) for i, p in link.sent if i == cat["WAYPOINT"].frame_id]
+    assert [g["index"] for g in got] == [0, 1]
+    for g, w in zip(got, wps, strict=True):
+        assert [g["t"], g["q1"], g["q2"], g["q3"]] == pytest.approx(list(w), abs=1e-3)
+    params = [cat.decode_physical(i, p) for i, p in link.sent if i == cat["PARAM"].frame_id]
+    assert [(p["param_id"], p["value"]) for p in params] == [(512, 2.0)]  # KP3: devicecat's id
+    with pytest.raises(HandshakeError, match="waypoint 1 has 2 angles, waypoint 0 3: one per joint"):
+        handshake(_Firmware(cat), cat, cfg, {}, [(0.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0)],  # type: ignore[arg-type]
+                  timeout=1.0)
+
+
+def test_a_scenario_for_a_device_of_another_joint_count_loads_against_its_profile(tmp_path: Path) -> None:
+    from rig.scenario import apply_overrides, load_scenario
+
+    for suffix in (".toml", ".urdf"):
+        (tmp_path / f"ex{suffix}").write_text(EXAMPLE.with_suffix(suffix).read_text())
+    text = (tmp_path / "ex.toml").read_text().replace('status = "model"', 'status = "loop"')
+    (tmp_path / "ex.toml").write_text(text.replace("one_joint_example.urdf", "ex.urdf"))
+    scenario = tmp_path / "swing.toml"
+    scenario.write_text('[scenario]\nname = "swing"\nduration = 2.0\n\n[therapy]\n'
+                        'waypoints = [[0.0, 0.0], [1.0, 30.0], [2.0, 0.0]]\n\n[initial]\nq_deg = [-5.0]\n'
+                        '\n[controller]\nname = "PID"\nparams = { KP1 = 2.0 }\n')
+    with pytest.raises(ScenarioError, match=r"therapy\.waypoints: expected a list of 1 to 64 waypoints "
+                                            r"\[t_s, q1_deg, q2_deg\]"):
+        load_scenario(scenario)  # against the file's profile, the orthosis
+    sc = apply_overrides(load_scenario(scenario, profile=tmp_path / "ex.toml"), profile=tmp_path / "ex.toml")
+    assert sc.waypoints == [(0.0, 0.0), (1.0, 30.0), (2.0, 0.0)] and sc.initial_q_deg == (-5.0,)
+    assert sc.controller.firmware_params(1)["KP1"] == 2.0
+    bad = scenario.read_text().replace("KP1 = 2.0", "KP2 = 2.0")
+    scenario.write_text(bad)
+    with pytest.raises(ScenarioError, match=r"controller\.params\.KP2: unknown firmware parameter"):
+        load_scenario(scenario, profile=tmp_path / "ex.toml")  # the 1-joint catalogue has no KP2
+    with pytest.raises(ScenarioError, match=r"--profile: one_joint_example .* is a model only"):
+        load_scenario(scenario, profile=EXAMPLE)

@@ -135,9 +135,12 @@ class VirtualDevice:
         pots, curs = "".join(f"pot{j}(q[{j}]), " for j in js), "".join(f"c{j}, " for j in js)
         lines.append(f"    return ({pots}{curs})")
         exec("\n".join(lines) + "\n", ns)
-        #: sample(q) -> the 2N ADC channels at this instant: pot1..potN, cur1..curN. The currents
-        #: are the motor model's (period-averaged) current plus the PWM ripple at the sampling phase
-        self.sample: Callable[[Sequence[float]], tuple[int, ...]] = ns["sample"]
+        self._sample: Callable[[Sequence[float]], tuple[int, ...]] = ns["sample"]
+
+    def sample(self, q: Sequence[float]) -> tuple[int, ...]:
+        """The 2N ADC channels at this instant: pot1..potN, cur1..curN. The currents are the
+        motor model's (period-averaged) current plus the PWM ripple at the sampling phase."""
+        return self._sample(q)
 
     def status_bits(self) -> int:
         """SENSOR.status: bit j set while bridge j's DIAG pin is asserted."""
