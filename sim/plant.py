@@ -203,12 +203,19 @@ class Plant:
 
     def _compile(self) -> None:
         """This device's per-tick code, straight-line over its N joints (as rig/tickpath.py
-        compiles the loop's): ``_apply_joint_motors`` and ``_read``."""
+        compiles the loop's): ``_apply_joint_motors``, ``_read``, ``_apply_fixtures`` and
+        ``step``'s body."""
         ns: dict[str, Any] = {"pb": pb, "exp": math.exp, "plant": self, "body": self.body,
                               "joints": self.joints, "cid": self._cid, "bias": self._bias,
                               "locked": self._locked, "scale": self._friction_scale, "zeros": self._zeros,
                               "zero": self._zero_tau, "VEL": pb.VELOCITY_CONTROL,
-                              "set_motors": pb.setJointMotorControlArray, "states": pb.getJointStates}
+                              "set_motors": pb.setJointMotorControlArray, "states": pb.getJointStates,
+                              "TORQUE": pb.TORQUE_CONTROL, "step_sim": pb.stepSimulation, "dt": self.dt,
+                              "gap": self._gap, "through": self._through_gears,
+                              "fixtures": self.fixtures, "hl": self.head, "Patient": Patient,
+                              "link_state": pb.getLinkState, "jacobian": pb.calculateJacobian,
+                              "transforms": pb.multiplyTransforms, "external": pb.applyExternalForce,
+                              "WORLD": pb.WORLD_FRAME}
         js = range(self.n)
         lines = ["def apply(tau=None):",
                  "    if tau is None:",
@@ -244,13 +251,62 @@ class Plant:
                   "    s = states(body, joints, physicsClientId=cid)",
                   f"    plant.q = ({''.join(f's[{j}][0], ' for j in js)})",
                   f"    plant.dq = ({''.join(f's[{j}][1], ' for j in js)})",
-                  f"    plant.tau_friction = ({''.join(f's[{j}][3] + bias[{j}], ' for j in js)})"]
+                  f"    plant.tau_friction = ({''.join(f's[{j}][3] + bias[{j}], ' for j in js)})",
+                  "def apply_fixtures():",
+                  "    head = link_state(body, hl, computeForwardKinematics=1, physicsClientId=cid)",
+                  "    plant.ee = head[0]",
+                  "    if not fixtures:",
+                  "        return zero",
+                  f"    {' = '.join(f't{j}' for j in js)} = 0.0",
+                  "    qs = list(plant.q)",
+                  "    plant._neck = zero",
+                  "    for fx, link in fixtures:",
+                  "        if isinstance(fx, Patient):",
+                  "            # the head's weight acts through the plant's gravity; the orthosis feels it",
+                  "            jl, _ = jacobian(body, link, fx.head.com, qs, zeros, zeros, "
+                  "physicsClientId=cid)",
+                  "            w = -9.81 * fx.head.mass",
+                  f"            grav = ({''.join(f'jl[2][{j}] * w, ' for j in js)})",
+                  "            neck = plant._neck = fx.joint_torque(plant.q, plant.dq, grav, plant.t)",
+                  *(f"            t{j} += neck[{j}] + grav[{j}]" for j in js),
+                  "            continue",
+                  "        ls = head if link == hl else link_state(body, link, computeForwardKinematics=1, "
+                  "physicsClientId=cid)",
+                  "        p, _ = transforms(ls[4], ls[5], fx.local_point, (0, 0, 0, 1))",
+                  "        f = fx.force(p, plant.t)",
+                  "        if f == (0.0, 0.0, 0.0):",
+                  "            continue",
+                  "        external(body, link, f, p, WORLD, physicsClientId=cid)",
+                  "        # calculateJacobian takes the point in the link (URDF) frame, as measured",
+                  "        # against the analytic x-axis cross product in tests/test_plant.py",
+                  "        jl, _ = jacobian(body, link, fx.local_point, qs, zeros, zeros, "
+                  "physicsClientId=cid)",
+                  *(f"        t{j} += jl[0][{j}] * f[0] + jl[1][{j}] * f[1] + jl[2][{j}] * f[2]" for j in js),
+                  f"    return ({''.join(f't{j}, ' for j in js)})",
+                  "def step(tau):",
+                  "    plant._tau_ext = apply_fixtures()",
+                  f"    if {' or '.join(f'gap[{j}]' for j in js)}:",
+                  "        tau = through(tau)",
+                  "    plant._tau_motor = tau",
+                  "    applied = apply(tau)",
+                  "    neck = plant._neck",
+                  "    if neck != zero:",
+                  f"        applied = ({''.join(f'applied[{j}] + neck[{j}], ' for j in js)})",
+                  "    set_motors(body, joints, TORQUE, forces=applied, physicsClientId=cid)",
+                  "    step_sim(physicsClientId=cid)",
+                  "    plant.t += dt",
+                  "    read()"]
         exec("\n".join(lines) + "\n", ns)
         #: _apply_joint_motors(tau): set this step's friction range for the drive torques ``tau``
         #: (none: zero); return them with the bias (GearLosses.limit_and_bias, unrolled)
         self._apply_joint_motors: Callable[..., tuple[float, ...]] = ns["apply"]
         #: _read(): q, dq and tau_friction from the physics
         self._read: Callable[[], None] = ns["read"]
+        #: _apply_fixtures() -> J^T f of the fixtures at the current state (N.m per joint); also
+        #: reads the end effector
+        self._apply_fixtures: Callable[[], tuple[float, ...]] = ns["apply_fixtures"]
+        #: _step(tau): Plant.step's body
+        self._step: Callable[[tuple[float, ...]], None] = ns["step"]
 
     def set_friction_scale(self, j: int, k: float) -> None:
         """No-load Coulomb friction of joint j times k (a worn or jammed gearbox)."""
@@ -293,44 +349,6 @@ class Plant:
             pb.resetJointState(self.body, j, v, w, physicsClientId=self._cid)
         self._read()
 
-    def _apply_fixtures(self) -> tuple[float, ...]:
-        """Fixture forces at the current state; also reads the end effector."""
-        cid = self._cid
-        n = self.n
-        head = pb.getLinkState(self.body, self.head, computeForwardKinematics=1, physicsClientId=cid)
-        self.ee = head[0]
-        if not self.fixtures:
-            return self._zero_tau
-        tq = [0.0] * n
-        qs = list(self.q)
-        zeros = [0.0] * n
-        self._neck = self._zero_tau
-        for fx, link in self.fixtures:
-            if isinstance(fx, Patient):
-                # the head's weight acts through the plant's gravity; the orthosis feels it
-                jl, _ = pb.calculateJacobian(self.body, link, fx.head.com, qs, zeros, zeros,
-                                             physicsClientId=cid)
-                w = -9.81 * fx.head.mass
-                grav = tuple(jl[2][j] * w for j in range(n))
-                self._neck = fx.joint_torque(self.q, self.dq, grav, self.t)
-                for j in range(n):
-                    tq[j] += self._neck[j] + grav[j]
-                continue
-            ls = head if link == self.head else pb.getLinkState(
-                self.body, link, computeForwardKinematics=1, physicsClientId=cid)
-            p, _ = pb.multiplyTransforms(ls[4], ls[5], fx.local_point, (0, 0, 0, 1))
-            f = fx.force(p, self.t)
-            if f == (0.0, 0.0, 0.0):
-                continue
-            pb.applyExternalForce(self.body, link, f, p, pb.WORLD_FRAME, physicsClientId=cid)
-            # calculateJacobian takes the point in the link (URDF) frame, as measured
-            # against the analytic x-axis cross product in tests/test_plant.py
-            jl, _ = pb.calculateJacobian(self.body, link, fx.local_point, qs, zeros, zeros,
-                                         physicsClientId=cid)
-            for j in range(n):
-                tq[j] += jl[0][j] * f[0] + jl[1][j] * f[1] + jl[2][j] * f[2]
-        return tuple(tq)
-
     def step(self, tau: tuple[float, ...]) -> None:
         """Apply the motors' torques into the gear trains (N.m at the joints, before the
         gears' losses: ``GearMotor.step``) and the fixtures' forces for one step.
@@ -338,19 +356,7 @@ class Plant:
         Afterwards ``q``, ``dq``, ``tau_friction`` are those at the end of the
         step; ``tau_ext`` and ``ee`` those at its start (the tick's state).
         """
-        self._tau_ext = self._apply_fixtures()
-        if any(self._gap):
-            tau = self._through_gears(tau)
-        self._tau_motor = tau
-        applied = self._apply_joint_motors(tau)
-        neck = self._neck
-        if any(neck):
-            applied = tuple(a + b for a, b in zip(applied, neck, strict=True))
-        pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=applied,
-                                     physicsClientId=self._cid)
-        pb.stepSimulation(physicsClientId=self._cid)
-        self.t += self.dt
-        self._read()
+        self._step(tau)
 
     @property
     def tau_ext(self) -> tuple[float, ...]:
