@@ -21,7 +21,7 @@ from rig.scenario import (
     list_scenarios,
     load_scenario,
 )
-from virtual_device import ProfileError
+from virtual_device import ProfileError, load_profile
 
 log = logging.getLogger("rig")
 
@@ -54,11 +54,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     with terminate_on_signals():
         # one validation for every door: the flags go through the file's own rules
-        sc = apply_overrides(load_scenario(args.scenario), seed=args.seed, duration=args.duration,
+        sc = apply_overrides(load_scenario(args.scenario, profile=args.profile), seed=args.seed,
+                             duration=args.duration,
                              profile=args.profile)
         check_link_url(args.link)
         out = Path(args.out) if args.out else Path("runs") / sc.name
-        faults = [check_fault(f"--fault {i + 1}", f, rate=sc.tick_rate_hz) for i, f in enumerate(args.fault)]
+        n_joints = len(load_profile(sc.profile).joints)
+        faults = [check_fault(f"--fault {i + 1}", f, rate=sc.tick_rate_hz, n_joints=n_joints)
+                  for i, f in enumerate(args.fault)]
         with own_out_dir(out):
             return _run(args, sc, out, faults)
 
@@ -105,16 +108,23 @@ def _run(args: argparse.Namespace, sc: Scenario, out: Path, faults: list[Fault])
     return 0 if res.passed else 1
 
 
+def _joints(n: int) -> str:
+    return f"{n} joint{'s' if n != 1 else ''}"
+
+
 def _summary(d: dict[str, Any]) -> None:
+    from rig.report import joints_header
+
     link = d["link"]
     rtt = link.get("rtt_us") or {}
+    qs = joints_header(len(d.get("rmse_deg") or []))
     rows = [
         ("scenario", d["scenario"]),
         ("ticks", f"{d['ticks']} of {d.get('ticks_asked', d['ticks'])} ({d['sim_seconds']:.1f} s simulated)"),
         ("wall time", f"{d['wall_seconds']:.2f} s ({d['real_time_factor'] or 0:.1f}x real time)"),
-        ("RMSE q1 / q2", f"{_fmt_pair(d.get('rmse_deg'))} deg"),
-        ("max |e| q1 / q2", f"{_fmt_pair(d.get('max_err_deg'))} deg"),
-        ("energy q1 / q2", f"{_fmt_pair(d.get('energy_j'))} J"),
+        (f"RMSE {qs}", f"{_fmt_pair(d.get('rmse_deg'))} deg"),
+        (f"max |e| {qs}", f"{_fmt_pair(d.get('max_err_deg'))} deg"),
+        (f"energy {qs}", f"{_fmt_pair(d.get('energy_j'))} J"),
         ("chattering TV", f"{_fmt_pair(d.get('chattering_tv_per_s'), '{:.2f}')} /s"),
         ("safe-state ticks", str(d.get("safe_ticks", "-"))),
         ("link frames tx/rx", f"{link.get('tx_frames', 0)} / {link.get('rx_frames', 0)}"),
@@ -205,7 +215,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         try:
             what = ("runs in the loop" if prof.status == "loop"
                     else "model only (simulated, not yet run by the loop)")
-            devices.append((prof.path.stem, f"{prof.name}: {len(prof.joints)} joints; {what}"))
+            devices.append((prof.path.stem, f"{prof.name}: {_joints(len(prof.joints))}; {what}"))
         except ProfileError as err:
             devices.append((prof.path.stem, f"INVALID: {err}"))
     w = max((len(n) for n, _ in devices), default=0)

@@ -40,6 +40,7 @@ PWM ripple at the sampling phase taken out, all from the rig-side profile
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -296,13 +297,28 @@ def inputs_from_counts(adc: np.ndarray, calibration: dict[str, float], dt: float
 
 @dataclass(frozen=True)
 class DeviceModel:
-    """The firmware's nominal view of the device (calibration + model.h)."""
+    """The firmware's nominal view of the device (calibration + model.h), for its N joints."""
 
     kt_out: float
     model: Model
+    n_joints: int = 2
 
     def friction(self, j: int, omega: float) -> float:
         return self.model.friction(j, omega)
+
+    def gravity(self, q: list[float]) -> tuple[float, ...]:
+        """The nominal gravity torques, as the firmware's model_gravity (firmware/core/model.c)
+        has them: the gimbal's g1 = sin q1 (G1_A + G1_B cos q2), g2 = G1_B cos q1 sin q2 on the
+        first two joints (a one-joint device: q2 held at 0), none on the others."""
+        if self.n_joints == 2:
+            return self.model.gravity(q)
+        md = self.model
+        second = q[1] if self.n_joints > 1 else 0.0
+        g = [0.0] * self.n_joints
+        g[0] = math.sin(q[0]) * (md.g1a + md.g1b * math.cos(second))
+        if self.n_joints > 1:
+            g[1] = md.g1b * math.cos(q[0]) * math.sin(second)
+        return tuple(g)
 
 
 def device_model(profile: Any, current_source: str = "phidgets") -> tuple[DeviceModel, dict[str, float]]:
@@ -311,14 +327,15 @@ def device_model(profile: Any, current_source: str = "phidgets") -> tuple[Device
 
     cal = VirtualDevice(profile, 1e-3, 0, current_source).firmware_calibration()
     nm = nominal_model(profile)
+    n = len(profile.joints)
     md = Model(
-        m=(nm["MODEL_M1"], nm["MODEL_M2"]),
+        m=tuple(nm[f"MODEL_M{j + 1}"] for j in range(n)),  # type: ignore[arg-type]
         g1a=nm["MODEL_G1_A"],
         g1b=nm["MODEL_G1_B"],
-        fric_b=(nm["MODEL_FRIC_B"],) * 2,
-        fric_c=(nm["MODEL_FRIC_C"],) * 2,
+        fric_b=(nm["MODEL_FRIC_B"],) * n,  # type: ignore[arg-type]
+        fric_c=(nm["MODEL_FRIC_C"],) * n,  # type: ignore[arg-type]
     )
-    return DeviceModel(cal["MOTOR_KT_OUT"], md), cal
+    return DeviceModel(cal["MOTOR_KT_OUT"], md, n), cal
 
 
 @dataclass
@@ -369,48 +386,57 @@ def estimate(inp: Inputs, dm: DeviceModel, kf_params: list[KfParams], k_o: float
 
 def kf_params_for(dm: DeviceModel, cal: dict[str, float], dt: float, q_tau: float = 0.05) -> list[KfParams]:
     return [
-        default_params(dm.model.m[j], dt, cal[f"POT{j + 1}_DEG_PER_COUNT"], q_tau=q_tau) for j in range(2)
+        default_params(dm.model.m[j], dt, cal[f"POT{j + 1}_DEG_PER_COUNT"], q_tau=q_tau)
+        for j in range(dm.n_joints)
     ]
 
 
 class OnlineEstimator:
-    """The filter run inside the 1 kHz loop on the counts the firmware receives (two Kf3s)."""
+    """The filter run inside the 1 kHz loop on the counts the firmware receives: one Kf3 a joint.
 
-    __slots__ = ("_cal", "_dm", "_kf", "_u", "_zero")
+    ``step(adc)`` (the N pot counts, then the N current counts) returns the N interaction-torque
+    estimates, then their N standard deviations, in N.m. It is compiled for the device's joint
+    count when the estimator is built (straight-line code, as rig/tickpath.py's): the same
+    arithmetic, joint by joint, as a loop would do, without the loop on the 1 kHz path."""
+
+    __slots__ = ("_dm", "_kf", "_step", "n_joints")
 
     def __init__(self, profile: Any, dt: float, current_source: str = "phidgets") -> None:
         # with an unsigned current source the online filter is given |I|: the validation
         # (rig/validate_estimator.py) signs it from the recorded duty instead
         dm, cal = device_model(profile, current_source)
         self._dm = dm
-        params = kf_params_for(dm, cal, dt)
-        self._kf = [Kf3(params[0]), Kf3(params[1])]
-        self._cal = (
-            (cal["POT1_ZERO_COUNTS"], math.radians(cal["POT1_DEG_PER_COUNT"]),
-             cal["CUR1_ZERO_COUNTS"], cal["CUR1_AMPS_PER_COUNT"]),
-            (cal["POT2_ZERO_COUNTS"], math.radians(cal["POT2_DEG_PER_COUNT"]),
-             cal["CUR2_ZERO_COUNTS"], cal["CUR2_AMPS_PER_COUNT"]),
-        )
-        self._u: list[float] | None = None
+        n = self.n_joints = dm.n_joints
+        self._kf = [Kf3(p) for p in kf_params_for(dm, cal, dt)]
+        ns: dict[str, Any] = {"sqrt": math.sqrt, "gravity": dm.gravity, "friction": dm.friction,
+                              "kt": dm.kt_out, "u": None}
+        for j in range(n):
+            ns[f"kf{j}"] = self._kf[j]
+            ns[f"pz{j}"] = cal[f"POT{j + 1}_ZERO_COUNTS"]
+            ns[f"ps{j}"] = math.radians(cal[f"POT{j + 1}_DEG_PER_COUNT"])
+            ns[f"cz{j}"], ns[f"cs{j}"] = cal[f"CUR{j + 1}_ZERO_COUNTS"], cal[f"CUR{j + 1}_AMPS_PER_COUNT"]
+        js = range(n)
+        th = ", ".join(f"th{j}" for j in js)
+        lines = [
+            "def step(adc):",
+            "    global u",
+            *(f"    th{j} = (adc[{j}] - pz{j}) * ps{j}" for j in js),
+            "    if u is None:",
+            *(f"        kf{j}.x0 = th{j}" for j in js),
+            "    else:",
+            *(f"        kf{j}.predict(u[{j}])" for j in js),
+            *(f"    kf{j}.update(th{j})" for j in js),
+            f"    g = gravity([{th}])",
+            "    u = [" + ", ".join(f"kt * (adc[{n + j}] - cz{j}) * cs{j} + g[{j}] - friction({j}, kf{j}.x1)"
+                                for j in js) + "]",
+            "    return (" + ", ".join([f"kf{j}.x2" for j in js] + [f"sqrt(kf{j}.p22)" for j in js]) + ")",
+        ]
+        exec("\n".join(lines) + "\n", ns)
+        self._step: Callable[[tuple[int, ...]], tuple[float, ...]] = ns["step"]
 
-    def step(self, adc: tuple[int, int, int, int]) -> tuple[float, float, float, float]:
-        """One tick: returns (tau_ext1, tau_ext2, sigma1, sigma2) in N.m."""
-        c1, c2 = self._cal
-        th = ((adc[0] - c1[0]) * c1[1], (adc[1] - c2[0]) * c2[1])
-        kf1, kf2 = self._kf
-        if self._u is None:
-            kf1.x0, kf2.x0 = th
-        else:
-            kf1.predict(self._u[0])
-            kf2.predict(self._u[1])
-        kf1.update(th[0])
-        kf2.update(th[1])
-        dm = self._dm
-        g = dm.model.gravity([th[0], th[1]])
-        kt = dm.kt_out
-        self._u = [kt * (adc[2] - c1[2]) * c1[3] + g[0] - dm.friction(0, kf1.x1),
-                   kt * (adc[3] - c2[2]) * c2[3] + g[1] - dm.friction(1, kf2.x1)]
-        return kf1.x2, kf2.x2, math.sqrt(kf1.p22), math.sqrt(kf2.p22)
+    def step(self, adc: tuple[int, ...]) -> tuple[float, ...]:
+        """One tick: (tau_ext1..N, sigma1..N) in N.m from the 2N ADC counts."""
+        return self._step(adc)
 
 
 # -- the offline filter: a direction-aware drivetrain input -------------------------------

@@ -128,7 +128,7 @@ def _comparisons(entries: list[TestEntry], base: Path) -> list[str]:
             continue
         if not out:
             out.append("<h2 id='comparisons'>Parametrized tests compared</h2>")
-        joints = _joints_header(max((len(r.get("metrics", {}).get("rmse_deg") or []) for e in cases
+        joints = joints_header(max((len(r.get("metrics", {}).get("rmse_deg") or []) for e in cases
                                      for r in e.runs or [{}]), default=0))
         out.append(f"<h3>{html.escape(name)}</h3><table class='compare'><tr><th>case</th><th>status</th>"
                    "<th>controller</th><th>faults</th><th>patient</th><th>seed</th>"
@@ -207,7 +207,7 @@ def _comparison_figure(name: str, cases: list[TestEntry], base: Path) -> Path | 
     return path
 
 
-def _joints_header(n: int) -> str:
+def joints_header(n: int) -> str:
     """``q1 / q2`` (up to three joints), ``q1..q7`` past, ``per joint`` without a run."""
     if n == 0:
         return "per joint"

@@ -610,7 +610,7 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
         when_text = r.get("when", None, lambda v: isinstance(v, str), "a condition, e.g. '|q1| > 10deg'")
         optional = r.boolean("optional", False)
         r.done()
-        faults.append(check_fault(f"{p}: faults[{i}]", spec, when_text, optional, rate))
+        faults.append(check_fault(f"{p}: faults[{i}]", spec, when_text, optional, rate, n_joints))
 
     criteria: list[Criterion] = []
     raw_crit = data.get("criteria", [])
@@ -620,7 +620,7 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
         if not isinstance(ct, dict):
             raise ScenarioError(f"{p}: criteria[{i}]: expected a table")
         try:
-            criteria.append(parse_criterion(ct, i, len(faults)))
+            criteria.append(parse_criterion(ct, i, len(faults), n_joints))
         except CriterionError as err:
             text = str(err)  # ".key: ..." names a key of the table
             sep = "" if text.startswith(".") else ": "
@@ -718,16 +718,18 @@ MAX_FAULT_SPEC = 200
 
 
 def check_fault(where: str, spec: str, when_text: str | None = None, optional: bool = False,
-                rate: int | None = None) -> Fault:
+                rate: int | None = None, n_joints: int | None = None) -> Fault:
     """A fault from the file (``where`` = "FILE: faults[i]") or from ``--fault``: the same
     grammar, the same ranges, finite times; at ``rate`` Hz, an intermittent fault's on- and
-    off-times at least one tick (a shorter one is a pattern of float rounding, not a schedule)."""
+    off-times at least one tick (a shorter one is a pattern of float rounding, not a schedule);
+    its targets and ``when`` signals those of a device of ``n_joints`` joints (None: the default
+    profile's)."""
     if len(spec) > MAX_FAULT_SPEC:
         raise ScenarioError(f"{where}: a fault spec of {len(spec)} characters; at most {MAX_FAULT_SPEC} "
                             f"({GRAMMAR})")
     try:
-        when = parse_condition(when_text) if when_text is not None else None
-        fault = parse_fault(spec, when, optional)
+        when = parse_condition(when_text, n_joints) if when_text is not None else None
+        fault = parse_fault(spec, when, optional, n_joints)
     except (FaultError, ConditionError) as err:
         raise ScenarioError(f"{where}: {err}") from None
     sch = fault.schedule
