@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from firmware_link.devicecat import MAX_JOINTS as DEVICE_MAX_JOINTS
 from rig.conditions import (
     STATES,
     Condition,
@@ -45,6 +46,10 @@ from rig.loop import Run
 from rig.recorder import Log, read_log
 from rig.scenario import DEFAULT_SCENARIO, FixtureConfig, Scenario, load_scenario
 from rig.verdict import judge
+
+#: a fault built by ``hil.fault`` is checked against the grammar for the largest device the
+#: catalogue generator makes; ``hil.run`` checks it against the run's own
+ANY_JOINTS = DEVICE_MAX_JOINTS
 
 #: a window: "2s-3s", "2s-" (to the end of the run), (2.0, 3.0) in s, or None (the whole run)
 Window = str | tuple[float, float] | None
@@ -538,8 +543,8 @@ def validated_overrides(*, duration: float | None, seed: int | None, controller:
     with tempfile.TemporaryDirectory(prefix="hil-run-") as tmp:
         path = Path(tmp) / "hil-run.toml"
         path.write_text("\n".join(lines) + "\n")
-        try:
-            return load_scenario(path)
+        try:  # against the run's own device: its joints name the faults' targets and signals
+            return load_scenario(path, profile=base.profile)
         except ScenarioError as err:
             text = str(err).removeprefix(f"{path}: ")
             label = "hil.run"
@@ -599,7 +604,10 @@ class Hil:
         from rig.faults import FaultError
 
         try:
-            return parse_fault(spec, parse_condition(when) if when is not None else None, optional)
+            # the grammar only: hil.run checks the targets and signals against the run's device
+            # (its joint count), as for a fault written in the scenario
+            return parse_fault(spec, parse_condition(when, ANY_JOINTS) if when is not None else None,
+                               optional, ANY_JOINTS)
         except (FaultError, ConditionError) as err:
             raise HilUsageError(str(err)) from None
 

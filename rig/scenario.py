@@ -393,14 +393,26 @@ def check_name(p: Path | str, field_name: str, v: str) -> str:
 
 
 def resolve_profile(p: Path | str, v: str) -> Profile:
-    """``scenario.profile``: the name of a profile in the profile folder, nothing else."""
+    """``scenario.profile``: the name of a profile in the profile folder, or the file name of a
+    profile next to the scenario file (``my_device.toml``: a user's own device, kept with its
+    scenarios; no folders, so a scenario never reaches outside its own)."""
     check_name(p, "scenario.profile", v)
-    known = sorted(f.stem for f in PROFILE_DIR.glob("*.toml"))
-    if v not in known:
-        raise ScenarioError(f"{p}: scenario.profile: no profile {v!r} in {PROFILE_DIR.name}/ (known: "
-                            f"{', '.join(known)}); a profile from elsewhere: rig run --profile PATH")
+    if v.endswith(".toml"):
+        path = Path(p).parent / v
+        if not path.is_file():
+            raise ScenarioError(f"{p}: scenario.profile: no file {v!r} next to the scenario (in "
+                                f"{Path(p).parent}); a profile file goes beside its scenarios, or name a "
+                                f"profile of {PROFILE_DIR.name}/")
+        where: str | Path = path
+    else:
+        known = sorted(f.stem for f in PROFILE_DIR.glob("*.toml"))
+        if v not in known:
+            raise ScenarioError(f"{p}: scenario.profile: no profile {v!r} in {PROFILE_DIR.name}/ (known: "
+                                f"{', '.join(known)}); your own device: a profile file next to the scenario "
+                                "(profile = \"my_device.toml\"), or rig run --profile PATH")
+        where = v
     try:
-        prof = load_profile(v)
+        prof = load_profile(where)
     except ProfileError as err:
         raise ScenarioError(f"{p}: scenario.profile: {err}") from None
     check_runnable(f"{p}: scenario.profile", prof)
@@ -653,7 +665,8 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
 
     return Scenario(
         path=p, text=text, name=name, description=description, duration=duration, seed=seed,
-        profile=profile_name if profile is None else str(profile), tick_rate_hz=rate, firmware=fw,
+        profile=(str(prof.path) if profile_name.endswith(".toml") else profile_name) if profile is None
+        else str(profile), tick_rate_hz=rate, firmware=fw,
         controller=ctl, steepness=steep,
         waypoints=wps, shape=shape, fixtures=fixtures, initial_q_deg=q0,
         max_rmse_deg=float(max_rmse) if max_rmse is not None else None, faults=faults,

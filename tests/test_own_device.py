@@ -66,3 +66,45 @@ def test_a_second_joint_named_on_the_one_joint_example_is_refused(
         "[0.0, 0.0],\n  [1.0, 0.0],", "[0.0, 0.0, 0.0],\n  [1.0, 0.0],", 1))
     with pytest.raises(ScenarioError, match="waypoints"):
         load_scenario(bad)
+
+
+def test_a_device_of_ones_own_lives_beside_its_scenario(tmp_path: Path) -> None:
+    """What docs/own-device.md tells a user to do: a folder of their own with the profile, its
+    URDF file and a scenario naming the profile by its file name."""
+    from virtual_device.profile import PROFILE_DIR
+
+    mine = tmp_path / "my_device"
+    mine.mkdir()
+    (mine / "my_pendulum.urdf").write_text((PROFILE_DIR / "one_joint_example.urdf").read_text())
+    (mine / "my_pendulum.toml").write_text((PROFILE_DIR / "one_joint_example.toml").read_text().replace(
+        'urdf = "one_joint_example.urdf"', 'urdf = "my_pendulum.urdf"').replace(
+        'name = "one-joint example (pendulum)"', 'name = "my pendulum"'))
+    (mine / "swing.toml").write_text((SCENARIO_DIR / "one_joint_swing.toml").read_text().replace(
+        'profile = "one_joint_example"', 'profile = "my_pendulum.toml"'))
+    sc = load_scenario(mine / "swing.toml")
+    assert Path(sc.profile) == mine / "my_pendulum.toml"
+    sc.duration = 1.0
+    res = Run(sc, tmp_path / "out", firmware="inproc").execute()
+    assert res.error is None and res.passed, res.failures
+    assert read_log(res.log).joint_names == ["swing"]
+    (mine / "other.toml").write_text((mine / "swing.toml").read_text().replace(
+        '"my_pendulum.toml"', '"missing.toml"'))
+    with pytest.raises(ScenarioError, match="no file 'missing.toml' next to the scenario"):
+        load_scenario(mine / "other.toml")
+    (mine / "escape.toml").write_text((mine / "swing.toml").read_text().replace(
+        '"my_pendulum.toml"', '"../my_device/my_pendulum.toml"'))
+    with pytest.raises(ScenarioError, match="expected a name"):
+        load_scenario(mine / "escape.toml")
+
+
+def test_the_hil_api_on_the_one_joint_example(tmp_path: Path) -> None:
+    from rig.hil import Hil, HilUsageError
+
+    h = Hil(tmp_path, firmware="inproc")
+    r = h.run("one_joint_swing", duration=1.5, faults=[h.fault("pot1:open@1.0s")])
+    r.expect("fw_state == SAFE", after="fault 0", within="5ms")
+    r.assert_max("|e1|", 1.0, window="0s-0.99s")
+    with pytest.raises(HilUsageError, match="pot2"):
+        h.run("one_joint_swing", duration=0.5, faults=[h.fault("pot2:open@0.2s")])
+    with pytest.raises(HilUsageError, match="q2"):
+        r.assert_max("|q2|", 1.0)
