@@ -89,7 +89,7 @@ def test_a_device_of_ones_own_lives_beside_its_scenario(tmp_path: Path) -> None:
     assert read_log(res.log).joint_names == ["swing"]
     (mine / "other.toml").write_text((mine / "swing.toml").read_text().replace(
         '"my_pendulum.toml"', '"missing.toml"'))
-    with pytest.raises(ScenarioError, match="no file 'missing.toml' next to the scenario"):
+    with pytest.raises(ScenarioError, match=r"no file 'missing\.toml' next to the scenario"):
         load_scenario(mine / "other.toml")
     (mine / "escape.toml").write_text((mine / "swing.toml").read_text().replace(
         '"my_pendulum.toml"', '"../my_device/my_pendulum.toml"'))
