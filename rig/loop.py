@@ -28,7 +28,7 @@ from firmware_link import LinkError, open_link
 from firmware_link.can_link import CanLink, SlcanPtyLink, frame_bits
 from firmware_link.inproc import InprocFirmware, InprocLink
 from firmware_link.links import Link
-from rig.errors import FirmwareExited, FirmwareStalled, RigError, ScenarioError
+from rig.errors import FirmwareExited, FirmwareStalled, HandshakeError, RigError, ScenarioError
 from rig.estimator import OnlineEstimator, device_model, kf_params_for
 from rig.faults import Fault, FaultSet, can_babble, parse_fault
 from rig.handshake import FirmwareIdentity, LinkConfig, handshake
@@ -233,6 +233,11 @@ def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
 FirmwareAction = Callable[[FirmwareProcess], None]
 
 
+def _built_for_the_device(spec: str | Path | None) -> bool:
+    """The rig built (or picked) this firmware for the device's joint count itself."""
+    return spec is None or str(spec) in ("native", "native-asan", "inproc", "qemu", "qemu-uart")
+
+
 @dataclass(frozen=True)
 class RunOptions:
     """How a scenario is run: everything but the scenario and the output folder.
@@ -431,9 +436,19 @@ class Run:
                              bad_frame_limit=sc.firmware.bad_frame_limit, tick_rate_hz=sc.tick_rate_hz,
                              telemetry_level=level)
             waypoints = sc.waypoints
-            fid = handshake(link, cat, cfg, firmware_params(sc, device), waypoints,
-                            alive=(proc.alive if proc else (lambda: True)),
-                            exit_code=proc.poll if proc else None)
+            try:
+                fid = handshake(link, cat, cfg, firmware_params(sc, device), waypoints,
+                                alive=(proc.alive if proc else (lambda: True)),
+                                exit_code=proc.poll if proc else None)
+            except HandshakeError as err:
+                if not _built_for_the_device(self.firmware_spec):
+                    # a firmware given by path may have been built for another joint count: its
+                    # frames then have other lengths, which no field of IDENT says
+                    raise HandshakeError(f"{err}; is {self.firmware_spec} built for this device's "
+                                         f"{self.n_joints} joint{'s' if self.n_joints != 1 else ''}? "
+                                         f"(`make -C firmware NJ={self.n_joints}`, or --firmware native, "
+                                         "which builds it)") from None
+                raise
             if isinstance(link, SlcanPtyLink):
                 link.release_master()
             else:

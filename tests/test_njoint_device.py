@@ -41,16 +41,20 @@ def test_the_one_joint_example_loads_and_checks() -> None:
     prof = load_profile("one_joint_example")
     assert prof.joints == ["swing"] and prof.n_joints == 1
     assert prof.urdf == EXAMPLE.with_suffix(".urdf")
-    assert prof.status == "model"  # until the 1-joint firmware and catalogue run it
+    assert prof.status == "loop"  # the 1-joint firmware and catalogue run it (tests/test_own_device.py)
     check_joints(prof)
     check_profile("one_joint_example", prof)  # the loop's profile checks, URDF included
     assert all(p.source.strip() for p in prof.params.values())
     assert all(prof.params[k].source.startswith("[E]") for k in prof.params if k.startswith("pendulum."))
 
 
-def test_a_scenario_on_the_model_only_example_is_refused_in_one_line() -> None:
+def test_a_scenario_on_the_model_only_example_is_refused_in_one_line(tmp_path: Path) -> None:
+    for suffix in (".toml", ".urdf"):
+        (tmp_path / f"one_joint_example{suffix}").write_text(EXAMPLE.with_suffix(suffix).read_text())
+    model = tmp_path / "one_joint_example.toml"
+    model.write_text(model.read_text().replace('urdf = "', 'status = "model"\nurdf = "', 1))
     with pytest.raises(ScenarioError) as err:
-        check_runnable("--profile", load_profile("one_joint_example"))
+        check_runnable("--profile", load_profile(model))
     assert "\n" not in str(err.value)
     assert 'one_joint_example (one-joint example (pendulum)) is a model only (device.status = "model"' \
         in str(err.value)
@@ -495,5 +499,6 @@ def test_a_scenario_for_a_device_of_another_joint_count_loads_against_its_profil
     scenario.write_text(bad)
     with pytest.raises(ScenarioError, match=r"controller\.params\.KP2: unknown firmware parameter"):
         load_scenario(scenario, profile=tmp_path / "ex.toml")  # the 1-joint catalogue has no KP2
-    with pytest.raises(ScenarioError, match=r"--profile: one_joint_example .* is a model only"):
-        load_scenario(scenario, profile=EXAMPLE)
+    ok = scenario.read_text().replace("KP2 = 2.0", "KP1 = 2.0")
+    scenario.write_text(ok)
+    assert load_scenario(scenario, profile=EXAMPLE).initial_q_deg == (-5.0,)  # the bundled example

@@ -617,9 +617,9 @@ HOSTILE_FILES: dict[str, tuple[Callable[[str], str], str]] = {
     "an absolute profile path": (
         lambda t: t.replace('profile = "cervical_orthosis"', 'profile = "/etc/passwd"'),
                                  r"scenario\.profile: expected a name"),
-    "a profile with a suffix (a path)": (
+    "a profile file that is not next to the scenario": (
         lambda t: t.replace('profile = "cervical_orthosis"', 'profile = "cervical_orthosis.toml"'),
-        r"scenario\.profile: no profile 'cervical_orthosis\.toml' in profiles/ .*--profile PATH"),
+        r"scenario\.profile: no file 'cervical_orthosis\.toml' next to the scenario .*--profile PATH"),
 }
 
 

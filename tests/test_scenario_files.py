@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 
 from rig import Run, load_scenario
+from rig.processes import build_firmware
 from rig.scenario import SCENARIO_DIR
+from virtual_device import load_profile
 
 FILES = sorted(SCENARIO_DIR.glob("*.toml"))
 
@@ -24,7 +26,9 @@ def test_scenario_file_states_criteria(path: Path) -> None:
 @pytest.mark.parametrize("path", FILES, ids=[f.stem for f in FILES])
 def test_scenario_file_runs_and_passes(asan_firmware: Path, tmp_path: Path, path: Path) -> None:
     sc = load_scenario(path)
-    res = Run(sc, tmp_path, firmware=asan_firmware).execute()
+    n_joints = len(load_profile(sc.profile).joints)  # the sanitizer build for the device's joints
+    firmware = asan_firmware if n_joints == 2 else build_firmware("host-asan", n_joints=n_joints)
+    res = Run(sc, tmp_path, firmware=firmware).execute()
     assert res.error is None, res.error
     assert res.ticks == sc.ticks
     failed = {c["name"] for c in res.criteria if not c["passed"]}
