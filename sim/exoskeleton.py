@@ -36,6 +36,8 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as pb
 
+from sim.fixtures import Fixture, Patient
+from sim.plant import Plant
 from virtual_device.profile import Profile, ProfileError
 
 GRAVITY = 9.81
@@ -543,3 +545,180 @@ class ExoPlant:
         if self._cid >= 0:
             pb.disconnect(physicsClientId=self._cid)
             self._cid = -1
+
+
+# -- the rig's plant interface -----------------------------------------------------------------
+class ExoskeletonPlant(Plant):
+    """The exoskeleton with the interface the rig's loop uses (sim/plant.py ``Plant``): ``q``,
+    ``dq``, ``tau_ext``, ``tau_friction``, ``ee``, ``step(tau)``, ``reset``, ``add_fixture``,
+    ``ground_truth``, ``close``, ``set_locked``; ``Plant(profile, dt, ...)`` builds one for a
+    profile of the torque-drive class (sim/plant.py).
+
+    ``step(tau)`` takes the joint torques the drives give (N.m at the joints, after the chain's
+    efficiency: ``TorqueDevice.actuate``) and adds the gravity balance's springs (the profile's
+    real springs, from the state at the step's start). The plant has no joint friction of its
+    own: the chain's losses are the device's transmission efficiency, so ``tau_friction`` is
+    zero. ``ee`` is the handle (the F/T sensor's origin: the hand's CoM, where the palm grips
+    it [E]); ``handle_wrench`` the fixtures' wrench on the hand link in the sensor's frame
+    (the hand link's axes), the moments about the handle: what the Nano25 reads.
+    """
+
+    q: tuple[float, ...]
+    dq: tuple[float, ...]
+    tau_friction: tuple[float, ...]
+
+    def __init__(self, profile: Profile, dt: float, gui: bool = False,
+                 fixtures: list[Fixture] | None = None, balance: str | None = "real") -> None:
+        if balance not in ("real", "ideal", None):
+            raise ValueError(f"balance: expected 'real', 'ideal' or None, got {balance!r}")
+        self._cid = -1
+        if any(isinstance(f, Patient) for f in fixtures or []):
+            raise ProfileError(f"{profile.path}: a patient fixture is the orthosis's (a head in its head "
+                               f"holder); device {profile.name} has none")
+        self.model = ExoModel.from_profile(profile)
+        self.dt = dt
+        self.balance = balance
+        self._cid = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self._cid < 0:
+            raise RuntimeError("PyBullet could not connect (GUI needs a display)")
+        cid = self._cid
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "exoskeleton.urdf"
+            path.write_text(build_urdf(self.model, profile))
+            self.body = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                    physicsClientId=cid)
+        pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
+        pb.setTimeStep(dt, physicsClientId=cid)
+        self.n = pb.getNumJoints(self.body, physicsClientId=cid)
+        self.joints = list(range(self.n))
+        self.link_index = {pb.getJointInfo(self.body, j, physicsClientId=cid)[12].decode(): j
+                           for j in self.joints}
+        for j in [-1, *self.joints]:
+            pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                              physicsClientId=cid)
+        self._zero_tau = (0.0,) * self.n
+        self._zeros = [0.0] * self.n
+        self._locked = [False] * self.n
+        self._apply_locks()
+        self.head = self.link_index["hand"]
+        self._handle = (0.0, 0.0, -self.model.links[self.head].com)
+        self._axes = [j.axis for j in self.model.joints]
+        # the springs: (segment's last link, a, r, k, l0, the joints proximal to it)
+        last = {s: max(i for i, link in enumerate(self.model.links) if link.segment == s) for s in SEGMENTS}
+        self._springs = []
+        for s in self.model.springs if balance is not None else ():
+            order = SEGMENTS.index(s.segment)
+            prox = [j for j, jt in enumerate(self.model.joints) if SITES.index(jt.site) <= order]
+            k, l0 = (s.k_ideal, 0.0) if balance == "ideal" else (s.k, s.free_length)
+            self._springs.append((last[s.segment], s.anchor, s.attachment, k, l0, prox))
+        self.fixtures: list[tuple[Fixture, int]] = []
+        for f in fixtures or []:
+            self.add_fixture(f)
+        self.t = 0.0
+        self.tau_friction = self._zero_tau
+        self.ee: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.handle_wrench: tuple[float, ...] = (0.0,) * 6
+        self._tau_ext = self._zero_tau
+        self._tau_motor = self._zero_tau
+        self._tau_spring = self._zero_tau
+        self._read()
+
+    # the orthosis's Plant compiles its tick code; this one is plain Python over its 7 joints
+    def _read(self) -> None:
+        s = pb.getJointStates(self.body, self.joints, physicsClientId=self._cid)
+        self.q = tuple(x[0] for x in s)
+        self.dq = tuple(x[1] for x in s)
+
+    def _apply_locks(self) -> None:
+        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL, targetVelocities=self._zeros,
+                                     forces=[1e3 if lk else 0.0 for lk in self._locked],
+                                     physicsClientId=self._cid)
+
+    def add_fixture(self, fixture: Fixture) -> None:
+        if isinstance(fixture, Patient):
+            raise ValueError("a patient fixture is the orthosis's; the exoskeleton has none")
+        super().add_fixture(fixture)
+
+    def _start_of_step(self) -> tuple[float, ...]:
+        """The springs' torques, ``ee``, the fixtures' J^T f and the handle's wrench at the
+        current state; returns the springs' torques."""
+        cid, body = self._cid, self.body
+        ls = pb.getLinkStates(body, self.joints, computeForwardKinematics=1, physicsClientId=cid)
+        rots = [pb.getMatrixFromQuaternion(s[5]) for s in ls]
+        hand = ls[self.head]
+        hp, _ = pb.multiplyTransforms(hand[4], hand[5], self._handle, (0, 0, 0, 1))
+        self.ee = (hp[0], hp[1], hp[2])
+        n = self.n
+        tau = [0.0] * n
+        if self._springs:
+            ax = []
+            for r, (x, y, z) in zip(rots, self._axes, strict=True):
+                ax.append((r[0] * x + r[1] * y + r[2] * z, r[3] * x + r[4] * y + r[5] * z))
+            for link, a, rr, k, l0, prox in self._springs:
+                r = rots[link]
+                ux, uy, uz = -r[2], -r[5], -r[8]  # the segment's direction: the link's -z
+                length = math.sqrt(max(a * a + rr * rr - 2.0 * a * rr * uz, 0.0))
+                scale = k * max(length - l0, 0.0) * a * rr / length
+                for j in prox:
+                    tau[j] += scale * (ax[j][0] * uy - ax[j][1] * ux)
+        ext = [0.0] * n
+        wrench = [0.0] * 6
+        if self.fixtures:
+            qs = list(self.q)
+            for fx, link in self.fixtures:
+                s = ls[link]
+                p, _ = pb.multiplyTransforms(s[4], s[5], fx.local_point, (0, 0, 0, 1))
+                f = fx.force(p, self.t)
+                if f == (0.0, 0.0, 0.0):
+                    continue
+                pb.applyExternalForce(body, link, f, p, pb.WORLD_FRAME, physicsClientId=cid)
+                jl, _ = pb.calculateJacobian(body, link, fx.local_point, qs, self._zeros, self._zeros,
+                                             physicsClientId=cid)
+                for j in range(n):
+                    ext[j] += jl[0][j] * f[0] + jl[1][j] * f[1] + jl[2][j] * f[2]
+                if link == self.head:
+                    r = rots[link]
+                    d = (p[0] - hp[0], p[1] - hp[1], p[2] - hp[2])
+                    m = (d[1] * f[2] - d[2] * f[1], d[2] * f[0] - d[0] * f[2], d[0] * f[1] - d[1] * f[0])
+                    for i, v in enumerate((f, m)):  # R^T v: the sensor's (the hand link's) axes
+                        for c in range(3):
+                            wrench[3 * i + c] += r[c] * v[0] + r[3 + c] * v[1] + r[6 + c] * v[2]
+        self._tau_ext = tuple(ext)
+        self.handle_wrench = tuple(wrench)
+        return tuple(tau)
+
+    def step(self, tau: tuple[float, ...]) -> None:
+        """Apply the drives' joint torques ``tau`` (N.m) with the springs' and the fixtures'
+        forces for one step. Afterwards ``q``, ``dq`` are those at the step's end; ``tau_ext``,
+        ``ee`` and ``handle_wrench`` those at its start (the tick's state)."""
+        spring = self._tau_spring = self._start_of_step()
+        self._tau_motor = tau
+        pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL,
+                                     forces=[t + s for t, s in zip(tau, spring, strict=True)],
+                                     physicsClientId=self._cid)
+        pb.stepSimulation(physicsClientId=self._cid)
+        self.t += self.dt
+        self._read()
+
+    def reset(self, q: tuple[float, ...], dq: tuple[float, ...] | None = None) -> None:
+        super().reset(q, dq)
+        self._start_of_step()
+
+    @property
+    def spring_torque(self) -> tuple[float, ...]:
+        """The springs' torques (N.m) the last step applied."""
+        return self._tau_spring
+
+    def set_locked(self, j: int, locked: bool) -> None:
+        """Lock joint j where it is (a seized gearhead or a jammed cable)."""
+        self._locked[j] = locked
+        self._apply_locks()
+
+    def set_friction_scale(self, j: int, k: float) -> None:
+        raise ProfileError("the exoskeleton's plant has no joint friction of its own (the chain's losses "
+                           "are the device's transmission efficiency, virtual_device/drives.py): a "
+                           "friction fault has no target on it yet")
+
+    def set_backlash(self, j: int, gap_rad: float) -> None:
+        raise ProfileError("the exoskeleton's plant models no gear backlash yet (its Bowden cables are "
+                           "preloaded: docs/exoskeleton.md): a backlash fault has no target on it yet")

@@ -30,6 +30,7 @@ from sim.fixtures import Fixture, Patient
 from sim.urdf import build_urdf, device_joints, end_effector_link
 from virtual_device.motor import MotorParams
 from virtual_device.profile import Profile, ProfileError
+from virtual_device.torque_device import device_spec
 
 
 @dataclass
@@ -97,6 +98,14 @@ class Plant:
     q: tuple[float, ...]
     dq: tuple[float, ...]
     tau_friction: tuple[float, ...]
+
+    def __new__(cls, profile: Profile, *args: Any, **kwargs: Any) -> Plant:
+        """A profile of the torque-drive class (``virtual_device.device_spec``: the [FSMC-exo]
+        exoskeleton's) builds ``sim.exoskeleton.ExoskeletonPlant``, with this interface."""
+        if cls is Plant and "torque" in device_spec(profile).drives:
+            from sim.exoskeleton import ExoskeletonPlant
+            return super().__new__(ExoskeletonPlant)
+        return super().__new__(cls)
 
     def __init__(self, profile: Profile, dt: float, gui: bool = False,
                  fixtures: list[Fixture] | None = None) -> None:

@@ -2,5 +2,7 @@
 
 from virtual_device.device import VirtualDevice
 from virtual_device.profile import DEFAULT_PROFILE, Profile, ProfileError, load_profile
+from virtual_device.torque_device import DeviceSpecData, TorqueDevice, device_spec
 
-__all__ = ["DEFAULT_PROFILE", "Profile", "ProfileError", "VirtualDevice", "load_profile"]
+__all__ = ["DEFAULT_PROFILE", "DeviceSpecData", "Profile", "ProfileError", "TorqueDevice", "VirtualDevice",
+           "device_spec", "load_profile"]
