@@ -611,6 +611,8 @@ class ExoskeletonPlant(Plant):
             prox = [j for j, jt in enumerate(self.model.joints) if SITES.index(jt.site) <= order]
             k, l0 = (s.k_ideal, 0.0) if balance == "ideal" else (s.k, s.free_length)
             self._springs.append((last[s.segment], s.anchor, s.attachment, k, l0, prox))
+        self._balanced = sorted({j for sp in self._springs for j in sp[5]})
+        self._rot_links = sorted({*self._balanced, *(sp[0] for sp in self._springs), self.head})
         self.fixtures: list[tuple[Fixture, int]] = []
         for f in fixtures or []:
             self.add_fixture(f)
@@ -644,23 +646,27 @@ class ExoskeletonPlant(Plant):
         current state; returns the springs' torques."""
         cid, body = self._cid, self.body
         ls = pb.getLinkStates(body, self.joints, computeForwardKinematics=1, physicsClientId=cid)
-        rots = [pb.getMatrixFromQuaternion(s[5]) for s in ls]
+        mat = pb.getMatrixFromQuaternion
+        rots = {i: mat(ls[i][5]) for i in self._rot_links}
         hand = ls[self.head]
         hp, _ = pb.multiplyTransforms(hand[4], hand[5], self._handle, (0, 0, 0, 1))
         self.ee = (hp[0], hp[1], hp[2])
         n = self.n
         tau = [0.0] * n
         if self._springs:
-            ax = []
-            for r, (x, y, z) in zip(rots, self._axes, strict=True):
-                ax.append((r[0] * x + r[1] * y + r[2] * z, r[3] * x + r[4] * y + r[5] * z))
+            # each balanced joint's world axis (x, y): R_link axis (its own rotation keeps it)
+            ax = {}
+            for j in self._balanced:
+                r, (x, y, z) = rots[j], self._axes[j]
+                ax[j] = (r[0] * x + r[1] * y + r[2] * z, r[3] * x + r[4] * y + r[5] * z)
             for link, a, rr, k, l0, prox in self._springs:
                 r = rots[link]
                 ux, uy, uz = -r[2], -r[5], -r[8]  # the segment's direction: the link's -z
                 length = math.sqrt(max(a * a + rr * rr - 2.0 * a * rr * uz, 0.0))
                 scale = k * max(length - l0, 0.0) * a * rr / length
                 for j in prox:
-                    tau[j] += scale * (ax[j][0] * uy - ax[j][1] * ux)
+                    axj = ax[j]
+                    tau[j] += scale * (axj[0] * uy - axj[1] * ux)
         ext = [0.0] * n
         wrench = [0.0] * 6
         if self.fixtures:
@@ -677,7 +683,7 @@ class ExoskeletonPlant(Plant):
                 for j in range(n):
                     ext[j] += jl[0][j] * f[0] + jl[1][j] * f[1] + jl[2][j] * f[2]
                 if link == self.head:
-                    r = rots[link]
+                    r = rots[link]  # the hand's rotation (always computed)
                     d = (p[0] - hp[0], p[1] - hp[1], p[2] - hp[2])
                     m = (d[1] * f[2] - d[2] * f[1], d[2] * f[0] - d[0] * f[2], d[0] * f[1] - d[1] * f[0])
                     for i, v in enumerate((f, m)):  # R^T v: the sensor's (the hand link's) axes
