@@ -708,7 +708,7 @@ class ExoskeletonPlant(Plant):
 
     def reset(self, q: tuple[float, ...], dq: tuple[float, ...] | None = None) -> None:
         super().reset(q, dq)
-        self._start_of_step()
+        self._tau_spring = self._start_of_step()
 
     @property
     def spring_torque(self) -> tuple[float, ...]:
