@@ -293,3 +293,34 @@ def test_lockstep_like_pid_loop_holds_and_is_fast(profile):
     # the whole rig's goal is <= 200 us a tick (5x real time); plant + device measured 75-90 us
     # on this 2-core machine under load; the bound here only catches a gross regression
     assert us < 400.0, us
+
+
+# -- the Bowden cable's compliance (cable="compliant") ---------------------------------------
+def test_cable_spring_halves_beyond_the_preload(profile):
+    dev = TorqueDevice(profile, DT, seed=0, cable="compliant")
+    c = dev.drives[0].cable
+    assert dev.drives[5].cable is None  # the wrist's gearmotors have no cable
+    k = 2 * 0.04**2 * 1e11 * math.pi * 3e-3**2 / 4 / (1.2 * 2)  # 942.5 N.m/rad
+    assert c.params.stiffness == pytest.approx(k, rel=1e-3)
+    assert c.params.preload_torque == pytest.approx(2 * 100.0 * 0.04)  # 8 N.m
+    assert c.params.inertia == pytest.approx(40**2 * 0.4e-4)  # N^2 J = 0.064 kg.m^2
+    assert c.spring(4.0 / k) == pytest.approx(4.0, rel=1e-3)
+    assert c.spring(16.0 / k) == pytest.approx(8.0 + 0.5 * 8.0, rel=1e-3)  # one cable slack
+    assert c.spring(-16.0 / k) == pytest.approx(-12.0, rel=1e-3)
+
+
+def test_cable_drive_side_mode_frequency_and_decay(profile):
+    """The servo off and the joint held: the drive side rings on the cable at
+    sqrt(k / N^2 J) / 2 pi = 19.3 Hz, decaying at the damping ratio 0.05."""
+    dev = TorqueDevice(profile, DT, seed=0, cable="compliant")
+    d = dev.drives[0]
+    d.cable.deflection = 4.0 / d.cable.params.stiffness  # 4 N.m, inside the preload
+    out = [d.step(0.0, False, 0.0) for _ in range(1000)]
+    ups = [i for i in range(1, len(out)) if out[i - 1] < 0.0 <= out[i]]
+    f = (len(ups) - 1) / ((ups[-1] - ups[0]) * DT)
+    f0 = math.sqrt(942.5 / 0.064) / (2 * math.pi)
+    assert f == pytest.approx(f0 * math.sqrt(1 - 0.05**2), rel=0.03)  # measured 19.2 Hz
+    # the peaks one period apart: exp(-2 pi zeta / sqrt(1 - zeta^2)) = 0.730
+    period = round(1.0 / (f * DT))
+    peaks = [max(out[ups[i]:ups[i] + period]) for i in (2, 3)]
+    assert peaks[1] / peaks[0] == pytest.approx(0.730, abs=0.03)

@@ -141,6 +141,62 @@ class Transmission:
 
 
 @dataclass(frozen=True)
+class CableParams:
+    """A preloaded pull-pull Bowden cable pair between the gearhead's output and the joint:
+    ``stiffness`` N.m/rad at the joint while both cables are taut, half of it once one goes slack
+    (beyond ``preload_torque`` = 2 T0 r); ``inertia`` the drive side's (the rotor's N^2 J, kg.m^2
+    at the joint's side of the gearhead), ``damping`` N.m.s/rad across the cable."""
+
+    stiffness: float
+    preload_torque: float
+    inertia: float
+    damping: float
+
+
+class BowdenCable:
+    """The cable's compliance: the drive side (its inertia, turned by the gearhead's torque) and
+    the joint connected by the cable's spring; integrated with the joint speed the plant gives
+    (semi-implicit Euler at the tick: the drive side's speed first, then the deflection).
+
+    ``torque(omega)``: the cable's torque on the joint at the step's start; ``advance(t_gear,
+    omega, dt)`` moves the drive side over the step."""
+
+    __slots__ = ("deflection", "params", "speed")
+
+    def __init__(self, params: CableParams) -> None:
+        self.params = params
+        self.deflection = 0.0  # rad: drive-side angle minus the joint's
+        self.speed = 0.0  # rad/s: the drive side's
+
+    def spring(self, d: float) -> float:
+        p = self.params
+        t = p.stiffness * d
+        if -p.preload_torque <= t <= p.preload_torque:
+            return t
+        extra = 0.5 * (t - p.preload_torque if t > 0.0 else t + p.preload_torque)
+        return (p.preload_torque if t > 0.0 else -p.preload_torque) + extra
+
+    def torque(self, omega: float) -> float:
+        return self.spring(self.deflection) + self.params.damping * (self.speed - omega)
+
+    def advance(self, t_gear: float, t_cable: float, omega: float, dt: float) -> None:
+        self.speed += dt * (t_gear - t_cable) / self.params.inertia
+        self.deflection += dt * (self.speed - omega)
+
+
+def cable_from_profile(p: Profile) -> CableParams:
+    """The servo joints' cable: the profile's [D] stiffness, 2 T0 r, the rotor's N^2 J and a
+    damping ratio across the drive side's mode."""
+    b = "bowden"
+    k = p.number(f"{b}.torsional_stiffness", positive=True)
+    n = p.number("gearhead.ratio", positive=True)
+    inertia = n * n * p.number("servo.rotor_inertia", positive=True)
+    zeta = p.number(f"{b}.damping_ratio", min_value=0.0)
+    return CableParams(k, 2.0 * p.number(f"{b}.preload", min_value=0.0) * p.number(f"{b}.pulley_radius", positive=True),
+                       inertia, 2.0 * zeta * math.sqrt(k * inertia))
+
+
+@dataclass(frozen=True)
 class TorqueDriveParams:
     """A drive commanded by an analog torque reference: ``gain`` volts per ``unit`` N.m (the
     SERVOPACK's Pn400: 3 V per rated torque), clipped at ``peak`` N.m, reached through a
@@ -158,12 +214,16 @@ class TorqueDrive:
     torque. Servo-off (enable False) base-blocks the drive: the torque is 0 at once and the lag's
     state is cleared (the SERVOPACK's base block; docs/exoskeleton.md)."""
 
-    __slots__ = ("_k", "params", "torque", "transmission")
+    __slots__ = ("_dt", "_k", "cable", "params", "torque", "transmission")
 
-    def __init__(self, params: TorqueDriveParams, transmission: Transmission, dt: float) -> None:
+    def __init__(self, params: TorqueDriveParams, transmission: Transmission, dt: float,
+                 cable: BowdenCable | None = None) -> None:
         self.params = params
         self.transmission = transmission
         self._k = _lag_factor(dt, params.lag)
+        self._dt = dt
+        #: the compliant cable (None: a rigid transmission)
+        self.cable = cable
         #: the drive's torque (N.m, drive side) after the last step
         self.torque = 0.0
 
@@ -177,9 +237,17 @@ class TorqueDrive:
         """One step: the joint torque (N.m) at the step's end, for the joint speed ``omega``."""
         if not enable:
             self.torque = 0.0
-            return 0.0
-        self.torque += self._k * (self.reference_torque(volts) - self.torque)
-        return self.transmission.joint_torque(self.torque, omega)
+        else:
+            self.torque += self._k * (self.reference_torque(volts) - self.torque)
+        c = self.cable
+        if c is None:
+            return self.transmission.joint_torque(self.torque, omega) if enable else 0.0
+        # compliant: the gearhead (and the capstan's loss) turns the drive side, at its speed;
+        # the joint gets the cable's torque; servo-off leaves the rotor free on the cable
+        t_cable = c.torque(omega)
+        t_gear = self.transmission.joint_torque(self.torque, c.speed) if enable else 0.0
+        c.advance(t_gear, t_cable, omega, self._dt)
+        return t_cable
 
     @property
     def nm_per_volt_at_joint(self) -> float:
@@ -192,9 +260,13 @@ class TorqueDrive:
         return min(self.params.peak, v_max * self.params.nm_per_volt) * self.transmission._fwd
 
 
-def torque_drive_from_profile(p: Profile, kind: str, dt: float) -> TorqueDrive:
+def torque_drive_from_profile(p: Profile, kind: str, dt: float, cable: str = "rigid") -> TorqueDrive:
     """A servo joint (SGMAV-04A + gearhead + Bowden cable) or a wrist joint (JGA25 BLDC driver,
-    torque reference at its output) from the profile's sections."""
+    torque reference at its output) from the profile's sections. ``cable``: "rigid" (the
+    chain's efficiency only) or "compliant" (a servo joint's cable as ``BowdenCable``, with the
+    rotor's inertia on the drive side)."""
+    if cable not in ("rigid", "compliant"):
+        raise ValueError(f"cable: expected 'rigid' or 'compliant', got {cable!r}")
     if kind == "servo":
         rated = p.number("servo.rated_torque", positive=True)
         params = TorqueDriveParams(
@@ -219,7 +291,8 @@ def torque_drive_from_profile(p: Profile, kind: str, dt: float) -> TorqueDrive:
         trans = TransmissionParams(1.0 / eta, eta, p.number(f"{w}.blend_speed", positive=True))
     else:
         raise ProfileError(f"{p.path}: drive {kind!r}: expected \"servo\" or \"bldc\"")
-    return TorqueDrive(params, Transmission(trans), dt)
+    compliant = BowdenCable(cable_from_profile(p)) if cable == "compliant" and kind == "servo" else None
+    return TorqueDrive(params, Transmission(trans), dt, compliant)
 
 
 @dataclass(frozen=True)

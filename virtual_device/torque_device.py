@@ -98,10 +98,14 @@ class TorqueDevice:
     wrench_source
         Called by ``sample`` when no wrench is passed: the handle's wrench (N, N.m, the F/T
         sensor's frame), e.g. the exoskeleton plant's ``handle_wrench``.
+    cable
+        "rigid": the servo joints' chain is its efficiency only; "compliant": each servo joint's
+        Bowden cable is a spring between the joint and the drive side, which carries the
+        rotor's reflected inertia (``virtual_device.drives.BowdenCable``).
     """
 
     def __init__(self, profile: Profile, dt: float, seed: int,
-                 wrench_source: Callable[[], Sequence[float]] | None = None) -> None:
+                 wrench_source: Callable[[], Sequence[float]] | None = None, cable: str = "rigid") -> None:
         spec = device_spec(profile)
         if any(d != "torque" for d in spec.drives):
             mixed = [n for n, d in zip(profile.joints, spec.drives, strict=True) if d != "torque"]
@@ -119,7 +123,7 @@ class TorqueDevice:
         self.pots: list[AnglePot] = []
         for j in range(n):
             v = profile.for_joint(j)
-            self.drives.append(torque_drive_from_profile(v, joint_drive(profile, j), dt))
+            self.drives.append(torque_drive_from_profile(v, joint_drive(profile, j), dt, cable))
             pp = AnglePotParams.from_profile(v)
             self.pots.append(AnglePot(pp, self.adc, NoiseSource(streams[j], pp.noise)))
         self.ft: FtSensor | None = None
