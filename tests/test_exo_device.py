@@ -324,3 +324,19 @@ def test_cable_drive_side_mode_frequency_and_decay(profile):
     period = round(1.0 / (f * DT))
     peaks = [max(out[ups[i]:ups[i] + period]) for i in (2, 3)]
     assert peaks[1] / peaks[0] == pytest.approx(0.730, abs=0.03)
+
+
+def test_compiled_sample_matches_the_models(profile):
+    """The straight-line sample against the models' own methods, same seeds, over poses that
+    reach both wiper stops, with a pot's mounting offset and the dead-man released."""
+    import random
+    fast, slow = TorqueDevice(profile, DT, seed=5), TorqueDevice(profile, DT, seed=5)
+    rng = random.Random(2)
+    for k in range(300):
+        q = [rng.uniform(-3.3, 3.3) for _ in range(7)]
+        w = [rng.uniform(-150, 150) for _ in range(3)] + [rng.uniform(-4, 4) for _ in range(3)]
+        if k == 100:
+            for d in (fast, slow):
+                d.pots[2].offset_deg = 7.5
+                d.set_deadman(False)
+        assert fast.sample(q, w) == slow.sample_slow(q, w)

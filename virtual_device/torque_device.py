@@ -9,8 +9,9 @@ a dead-man button its bit (1 = pressed). COMMAND per joint: dac{j} (D/A counts, 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -136,6 +137,7 @@ class TorqueDevice:
         self._vmax = self.dac.volts(self.dac.full_scale)
         #: the joint torques (N.m) of the last ``actuate``
         self.tau: tuple[float, ...] = (0.0,) * n
+        self._compile_sample()
 
     @property
     def n(self) -> int:
@@ -146,10 +148,47 @@ class TorqueDevice:
             raise ProfileError(f"{self.profile.path}: the device has no [deadman] button")
         self.deadman.pressed = pressed
 
+    def _compile_sample(self) -> None:
+        """``sample`` straight-line over the pots (once a tick on the loop's path): the same
+        arithmetic as ``AnglePot.counts`` and ``BipolarAdc.counts``, its constants bound once."""
+        adc = self.adc
+        ns: dict[str, Any] = {"floor": math.floor, "DEG": 180.0 / math.pi, "LO": adc.lo,
+                              "INV": 1.0 / adc.lsb, "TOP": adc.full_scale, "slow": self._sample_extras}
+        lines = ["def sample(q, wrench=None):"]
+        for j, pot in enumerate(self.pots):
+            p = pot.params
+            ns[f"pot{j}"], ns[f"noise{j}"] = pot, pot._noise
+            ns[f"C{j}"], ns[f"T{j}"], ns[f"E{j}"], ns[f"B{j}"] = p.centre, p.travel, p.excitation, 4.0 * p.linearity
+            lines += [f"    x = (q[{j}] * DEG + pot{j}.offset_deg + C{j}) / T{j}",
+                      "    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)",
+                      f"    c = floor((E{j} * (x + B{j} * x * (1.0 - x)) + noise{j}() - LO) * INV + 0.5)",
+                      f"    c{j} = 0 if c < 0 else (TOP if c > TOP else c)"]
+        pots = "".join(f"c{j}, " for j in range(len(self.pots)))
+        if self.ft is None and self.deadman is None:
+            lines.append(f"    return ({pots})")
+        else:
+            lines.append(f"    return ({pots}) + slow(wrench)")
+        exec("\n".join(lines) + "\n", ns)
+        self._sample: Callable[..., tuple[int, ...]] = ns["sample"]
+
+    def _sample_extras(self, wrench: Sequence[float] | None) -> tuple[int, ...]:
+        out: list[int] = []
+        if self.ft is not None:
+            if wrench is None:
+                wrench = self.wrench_source() if self.wrench_source is not None else ZERO_WRENCH
+            out.extend(self.ft.counts(tuple(wrench)))
+        if self.deadman is not None:
+            out.append(self.deadman.bit())
+        return tuple(out)
+
     def sample(self, q: Sequence[float], wrench: Sequence[float] | None = None) -> tuple[int, ...]:
         """The SENSOR's raw values after tick and status: pot1..potN, then (F/T) fx fy fz tx ty
         tz, then (dead-man) its bit. ``wrench``: the handle's (N, N.m, sensor frame); None reads
         ``wrench_source`` (or zero without one)."""
+        return self._sample(q, wrench)
+
+    def sample_slow(self, q: Sequence[float], wrench: Sequence[float] | None = None) -> tuple[int, ...]:
+        """``sample`` through the models' own methods (the reference the compiled one matches)."""
         out = [pot.counts(a) for pot, a in zip(self.pots, q, strict=True)]
         if self.ft is not None:
             if wrench is None:
