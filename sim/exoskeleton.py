@@ -632,7 +632,8 @@ class ExoskeletonPlant(Plant):
         self.dq = tuple(x[1] for x in s)
 
     def _apply_locks(self) -> None:
-        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL, targetVelocities=self._zeros,
+        pb.setJointMotorControlArray(self.body, self.joints, pb.VELOCITY_CONTROL,
+                                     targetVelocities=self._zeros,
                                      forces=[1e3 if lk else 0.0 for lk in self._locked],
                                      physicsClientId=self._cid)
 

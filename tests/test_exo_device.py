@@ -66,10 +66,11 @@ def test_servo_chain_hand_calculation(device):
     t_motor = v / 3.0 * 1.27  # Pn400: 3 V per rated torque 1.27 N.m -> 0.847493 N.m
     eta = 0.85 * 0.73
     # the 1 ms reference lag: the first 1 ms step reaches 1 - e^-1 of the reference
-    tau = device.actuate([2048, 2048, 2458, 2048, 2048, 2048, 2048], [True] * 7, [0.0, 0.0, 1.0, 0, 0, 0, 0])
+    dac, omega = [2048, 2048, 2458, 2048, 2048, 2048, 2048], [0.0, 0.0, 1.0, 0, 0, 0, 0]
+    tau = device.actuate(dac, [True] * 7, omega)
     assert drive.torque == pytest.approx(t_motor * (1.0 - math.exp(-1.0)), rel=1e-12)
     for _ in range(30):  # 30 time constants: settled
-        tau = device.actuate([2048, 2048, 2458, 2048, 2048, 2048, 2048], [True] * 7, [0.0, 0.0, 1.0, 0, 0, 0, 0])
+        tau = device.actuate(dac, [True] * 7, omega)
     assert tau[2] == pytest.approx(t_motor * 40 * eta, rel=1e-9)  # driving: 21.034 N.m
     assert tau[2] == pytest.approx(21.034, abs=1e-3)
     assert tau[0] == 0.0
@@ -168,7 +169,8 @@ def test_ft_reads_the_handle_force_from_the_plant(profile):
         device = TorqueDevice(profile, DT, seed=3, wrench_source=lambda: plant.handle_wrench)
         device.ft._noise = [NoiseSource(0, 0.0) for _ in range(6)]
         counts = device.sample(plant.q)[7:13]
-        # 4 N -> 0.32 V -> 2113.5 -> 2114 (ties up); 2 N -> 0.16 V -> 2080.77 -> 2081; 0.1 N.m -> 0.333 V -> 2116.27
+        # 4 N -> 0.32 V -> 2113.5 -> 2114 (ties up); 2 N -> 0.16 V -> 2080.77 -> 2081;
+        # 0.1 N.m -> 0.333 V -> 2116.27 -> 2116
         assert counts == (2114, 2081, 2081, 2116, 2048, 2048)
         # tau_ext: J^T f of both pushes
         assert len(plant.tau_ext) == 7 and any(abs(t) > 0.1 for t in plant.tau_ext)

@@ -192,8 +192,8 @@ def cable_from_profile(p: Profile) -> CableParams:
     n = p.number("gearhead.ratio", positive=True)
     inertia = n * n * p.number("servo.rotor_inertia", positive=True)
     zeta = p.number(f"{b}.damping_ratio", min_value=0.0)
-    return CableParams(k, 2.0 * p.number(f"{b}.preload", min_value=0.0) * p.number(f"{b}.pulley_radius", positive=True),
-                       inertia, 2.0 * zeta * math.sqrt(k * inertia))
+    preload = 2.0 * p.number(f"{b}.preload", min_value=0.0) * p.number(f"{b}.pulley_radius", positive=True)
+    return CableParams(k, preload, inertia, 2.0 * zeta * math.sqrt(k * inertia))
 
 
 @dataclass(frozen=True)
@@ -359,7 +359,8 @@ class FtParams:
     @classmethod
     def from_profile(cls, p: Profile) -> FtParams:
         s = "ft_sensor"
-        return cls(p.number(f"{s}.analog_force_range", positive=True), p.number(f"{s}.torque_range", positive=True),
+        return cls(p.number(f"{s}.analog_force_range", positive=True),
+                   p.number(f"{s}.torque_range", positive=True),
                    p.number(f"{s}.analog_full_scale", positive=True), p.number(f"{s}.noise", min_value=0.0),
                    p.number(f"{s}.torque_noise", min_value=0.0))
 

@@ -158,7 +158,8 @@ class TorqueDevice:
         for j, pot in enumerate(self.pots):
             p = pot.params
             ns[f"pot{j}"], ns[f"noise{j}"] = pot, pot._noise
-            ns[f"C{j}"], ns[f"T{j}"], ns[f"E{j}"], ns[f"B{j}"] = p.centre, p.travel, p.excitation, 4.0 * p.linearity
+            ns[f"C{j}"], ns[f"T{j}"] = p.centre, p.travel
+            ns[f"E{j}"], ns[f"B{j}"] = p.excitation, 4.0 * p.linearity
             lines += [f"    x = (q[{j}] * DEG + pot{j}.offset_deg + C{j}) / T{j}",
                       "    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)",
                       f"    c = floor((E{j} * (x + B{j} * x * (1.0 - x)) + noise{j}() - LO) * INV + 0.5)",
