@@ -401,8 +401,8 @@ def resolve_profile(p: Path | str, v: str) -> Profile:
         path = Path(p).parent / v
         if not path.is_file():
             raise ScenarioError(f"{p}: scenario.profile: no file {v!r} next to the scenario (in "
-                                f"{Path(p).parent}); a profile file goes beside its scenarios, name a profile "
-                                f"of {PROFILE_DIR.name}/, or rig run --profile PATH")
+                                f"{Path(p).parent}); a profile file goes beside its scenarios, name a "
+                                f"profile of {PROFILE_DIR.name}/, or rig run --profile PATH")
         where: str | Path = path
     else:
         known = sorted(f.stem for f in PROFILE_DIR.glob("*.toml"))

@@ -514,8 +514,9 @@ HOSTILE_HIL_CALLS: dict[str, tuple[Callable[..., object], str]] = {
     "within True": (lambda r: r.expect("fw_state == SAFE", after="fault 0", within=True),
                     r"within=True: expected a time"),
     # no joint: nothing checked, and it passed
-    "assert_rmse over no joint": (lambda r: r.assert_rmse(1.0, joints=()),
-                                  r"joints=\(\): name one or more of the device.s joints 1\.\.2, or leave it out"),
+    "assert_rmse over no joint": (
+        lambda r: r.assert_rmse(1.0, joints=()),
+        r"joints=\(\): name one or more of the device.s joints 1\.\.2, or leave it out"),
     "assert_rmse nan": (lambda r: r.assert_rmse(float("nan")),
                         r"assert_rmse\(max_deg=nan\): expected a finite number of degrees > 0"),
     "assert_rmse -1": (lambda r: r.assert_rmse(-1), r"assert_rmse\(max_deg=-1\): expected a finite number"),
