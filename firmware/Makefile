@@ -5,23 +5,34 @@
 #                                of 3 joints of the orthosis's hardware class (1..8), built from the
 #                                tree build/host-nj3/src (firmware_link/codegen.py --tree: these
 #                                sources, core/gen generated for 3 joints); NJ=2 is the default build
+#   make NJ=7 DRIVES=ttttttt FT=1 DEADMAN=1 [VARIANT=..]
+#                             -> build/host-nj7-ttttttt-ft-dm/...: a device with torque drives
+#                                (DRIVES: one letter per joint, p pwm / t torque), the F/T sensor
+#                                (FT=1) and the dead-man button (DEADMAN=1); the build folder is
+#                                build/<variant>-<tag>, tag = firmware_link.devicecat.DeviceSpec.tag
+#                                (nj<n>[-<drives> if any t][-ft][-dm]); all p without extras is NJ=n's
 #   make gen                  -> regenerate catalogue.dbc and core/gen/ (2 joints) from the generator
 #   make fuzz                 -> build/fuzz/fuzz_frame, fuzz_fw (libFuzzer + ASan + UBSan, clang)
 #   make fuzz-run             -> run each for FUZZ_RUNS executions (default 10^7, inputs up to
 #                                FUZZ_MAX_LEN bytes, default 256; not in CI): firmware/fuzz/README.md
 VARIANT ?= host
 NJ ?= 2
-ifneq ($(NJ),2)
-# --- a device of NJ joints: its own source tree and build directory --------------------------
-NJBUILD := build/$(VARIANT)-nj$(NJ)
+DRIVES ?=
+FT ?= 0
+DEADMAN ?= 0
+DEVTAG := nj$(NJ)$(if $(findstring t,$(DRIVES)),-$(DRIVES))$(if $(filter 1,$(FT)),-ft)$(if $(filter 1,$(DEADMAN)),-dm)
+ifneq ($(DEVTAG),nj2)
+# --- a device of NJ joints (DRIVES, FT, DEADMAN): its own source tree and build directory ------
+NJBUILD := build/$(VARIANT)-$(DEVTAG)
 NJSRC := $(NJBUILD)/src
 REPO := $(abspath $(CURDIR)/..)
+DEVARGS := --joints $(NJ)$(if $(findstring t,$(DRIVES)), --drives $(DRIVES))$(if $(filter 1,$(FT)), --ft)$(if $(filter 1,$(DEADMAN)), --deadman)
 
 all: nj-tree
-	$(MAKE) -C $(NJSRC) VARIANT=$(VARIANT) NJ=2 BUILD=$(abspath $(NJBUILD)) all
+	$(MAKE) -C $(NJSRC) VARIANT=$(VARIANT) NJ=2 DRIVES= FT=0 DEADMAN=0 BUILD=$(abspath $(NJBUILD)) all
 
 nj-tree:
-	cd $(REPO) && PYTHONPATH=$(REPO)$${PYTHONPATH:+:$$PYTHONPATH} python3 -m firmware_link.codegen --joints $(NJ) --tree $(abspath $(NJSRC))
+	cd $(REPO) && PYTHONPATH=$(REPO)$${PYTHONPATH:+:$$PYTHONPATH} python3 -m firmware_link.codegen $(DEVARGS) --tree $(abspath $(NJSRC))
 
 .PHONY: all nj-tree
 else

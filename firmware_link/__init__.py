@@ -4,7 +4,8 @@ Everything that crosses the wire is defined once, in ``catalogue.dbc`` (the orth
 generated with the catalogue of any joint count by ``firmware_link.devicecat``.
 """
 
-from firmware_link.catalogue import Catalogue, MessageCodec, catalogue_for_joints, load_catalogue
+from firmware_link.catalogue import Catalogue, MessageCodec, catalogue_for, catalogue_for_joints, load_catalogue
+from firmware_link.devicecat import DeviceSpec
 from firmware_link.errors import (
     BandwidthError,
     FramingError,
@@ -19,6 +20,7 @@ from firmware_link.links import Link, LinkStats, open_link
 __all__ = [
     "BandwidthError",
     "Catalogue",
+    "DeviceSpec",
     "FrameDecoder",
     "FramingError",
     "Link",
@@ -28,6 +30,7 @@ __all__ = [
     "LinkTimeoutError",
     "LinkUrlError",
     "MessageCodec",
+    "catalogue_for",
     "catalogue_for_joints",
     "encode_frame",
     "load_catalogue",

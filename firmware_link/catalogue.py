@@ -28,7 +28,7 @@ from typing import Any
 import cantools
 import cantools.database
 
-from firmware_link.devicecat import catalogue_dbc, check_joints
+from firmware_link.devicecat import DeviceSpec, as_spec, catalogue_dbc, check_joints
 
 DBC_PATH = Path(__file__).with_name("catalogue.dbc")
 PROTOCOL_VERSION = 2
@@ -214,3 +214,14 @@ def catalogue_for_joints(n_joints: int) -> Catalogue:
     if n == 2:
         return load_catalogue()
     return Catalogue(cantools.database.load_string(catalogue_dbc(n), database_format="dbc", strict=True))  # type: ignore[arg-type]
+
+
+@cache
+def catalogue_for(spec: DeviceSpec | int) -> Catalogue:
+    """The catalogue (loaded once) of a device described by a
+    :class:`firmware_link.devicecat.DeviceSpec` (an int: that many joints of the orthosis's class);
+    a plain spec (all "pwm", no extras) is :func:`catalogue_for_joints`'s."""
+    spec = as_spec(spec)
+    if spec.plain:
+        return catalogue_for_joints(spec.n_joints)
+    return Catalogue(cantools.database.load_string(catalogue_dbc(spec), database_format="dbc", strict=True))  # type: ignore[arg-type]

@@ -31,11 +31,17 @@ from pathlib import Path
 
 from firmware_link.catalogue import DBC_PATH
 from firmware_link.devicecat import (
-    JOINT_PARAMS,
+    FT_AXES,
+    PARAM_TABLE,
+    DeviceSpec,
+    JointParam,
+    SpecLike,
+    as_spec,
     catalogue_dbc,
-    check_joints,
     fault_bits,
+    fault_names,
     framing_payload_limit,
+    joint_param_entries,
     message_lengths,
     status_bits,
 )
@@ -66,17 +72,47 @@ def _uint(bits: int) -> str:
     return "uint8_t" if bits <= 8 else "uint16_t" if bits <= 16 else "uint32_t"
 
 
-def glue_sources(n_joints: int) -> dict[str, str]:
-    """fw_joints.h, fw_glue.h and fw_glue.c for ``n_joints`` joints."""
-    n = check_joints(n_joints)
+def _describe(spec: DeviceSpec) -> str:
+    n = spec.n_joints
+    text = f"{n} joint{'' if n == 1 else 's'}"
+    if spec.plain:
+        return text
+    extras = [f"drives {spec.drives_code} (p pwm, t torque)"]
+    extras += ["the F/T sensor"] if spec.ft_sensor else []
+    extras += ["the dead-man button"] if spec.deadman else []
+    return text + ", " + ", ".join(extras)
+
+
+def glue_sources(spec_or_n: SpecLike) -> dict[str, str]:
+    """fw_joints.h, fw_glue.h and fw_glue.c for a device (an int: ``n`` joints of the orthosis's
+    class; a plain DeviceSpec gives the same text)."""
+    spec = as_spec(spec_or_n)
+    n = spec.n_joints
     head = _HEAD.format(n=n, s="" if n == 1 else "s")
+    if not spec.plain:
+        head = head.replace(f"for {n} joint{'' if n == 1 else 's'}:", f"for\n * {_describe(spec)}:")
     js = range(1, n + 1)
-    kinds = list(dict.fromkeys(p.kind for p in JOINT_PARAMS))
-    fb = fault_bits(n)
-    limit = framing_payload_limit(n)
+    entries = joint_param_entries(spec)
+    # every kind of the orthosis's table (the core's switch names them all), then the extras' own
+    kinds = list(dict.fromkeys([p.kind for item in PARAM_TABLE if isinstance(item[0], JointParam)
+                                for p in item] + [p.kind for p, _ in entries]))  # type: ignore[union-attr]
+    fb = fault_bits(spec)
+    limit = framing_payload_limit(spec)
     frame = ("" if limit == MAX_PAYLOAD else
-             f"/* the longest message is {max(message_lengths(n).values())} bytes: the framing's larger "
+             f"/* the longest message is {max(message_lengths(spec).values())} bytes: the framing's larger "
              f"payload limit (core/frame.h) */\n#define FRAME_MAX_PAYLOAD {limit}u\n")
+    if not spec.plain:
+        mask = sum(1 << (j - 1) for j in spec.torque_joints)
+        frame += f"""
+/* the device's drives and extras (docs/protocol.md "Torque drives"); fw_config.h's defaults
+ * (0) are the orthosis's class. Bit j of the mask: joint j + 1 has a torque drive (a D/A torque
+ * reference and a servo-on line, no current sensor) */
+#define FW_DRIVE_TORQUE_MASK {hex(mask)}u
+#define FW_FT_SENSOR {int(spec.ft_sensor)}
+#define FW_DEADMAN {int(spec.deadman)}
+"""
+        if spec.deadman:
+            frame += f"/* COMMAND.faults: the dead-man bit */\n#define FW_FAULT_DEADMAN_BIT {fault_names(spec).index('DEADMAN')}u\n"
     joints_h = head + f"""#ifndef FW_JOINTS_H
 #define FW_JOINTS_H
 
@@ -127,14 +163,36 @@ void fw_pack_command(struct proto_msgs_command_t *m, const float duty[FW_NJ], ui
 
 #endif /* FW_GLUE_H */
 """
+    if not spec.plain:
+        extra_h = ""
+        if spec.ft_sensor:
+            extra_h += ("/* SENSOR: the F/T sensor's six A/D counts, fx fy fz tx ty tz */\n"
+                        "void fw_sensor_ft(const struct proto_msgs_sensor_t *s, uint16_t ft[6]);\n")
+        if spec.deadman:
+            extra_h += ("/* SENSOR: the dead-man button, 1 = pressed */\n"
+                        "uint8_t fw_sensor_deadman(const struct proto_msgs_sensor_t *s);\n")
+        if spec.torque_joints:
+            extra_h += ("/* COMMAND with torque joints: duty[j] of a pwm joint, dac[j] (D/A counts) of a torque "
+                        "joint */\n"
+                        "void fw_pack_command_dac(struct proto_msgs_command_t *m, const float duty[FW_NJ],\n"
+                        "                         const uint16_t dac[FW_NJ], uint8_t enable, fw_faults_t faults);\n")
+        glue_h = glue_h.replace("/* SENSOR: the N potentiometer and current counts */",
+                                "/* SENSOR: the N potentiometer and current counts (0 for a torque joint: no "
+                                "current sensor) */")
+        glue_h = glue_h.replace("\n#endif /* FW_GLUE_H */", extra_h + "\n#endif /* FW_GLUE_H */")
     cases = []
-    for p in JOINT_PARAMS:
-        for j in js:
-            cases.append(f"    case PROTO_MSGS_PARAM_PARAM_ID_{p.name(j)}_CHOICE: *kind = FW_JP_{p.kind}; "
-                         f"*joint = {j - 1}; return 1;")
+    for p, j in entries:
+        cases.append(f"    case PROTO_MSGS_PARAM_PARAM_ID_{p.name(j)}_CHOICE: *kind = FW_JP_{p.kind}; "
+                     f"*joint = {j - 1}; return 1;")
 
-    def lines(fmt: str) -> str:
-        return "\n".join(fmt.format(j=j, i=j - 1) for j in js)
+    def lines(fmt: str, only: list[int] | None = None) -> str:
+        return "\n".join(fmt.format(j=j, i=j - 1) for j in (js if only is None else only))
+
+    cur_lines = lines("    cur[{i}] = s->adc_cur{j};")
+    if spec.torque_joints:
+        cur_lines = "\n".join(
+            f"    cur[{j - 1}] = 0u; /* joint {j}: a torque drive, no current sensor */" if spec.is_torque(j)
+            else f"    cur[{j - 1}] = s->adc_cur{j};" for j in js)
 
     glue_c = head + f"""#include "fw_glue.h"
 
@@ -151,7 +209,7 @@ int fw_joint_param(uint16_t id, fw_joint_param_t *kind, int *joint)
 void fw_sensor_adc(const struct proto_msgs_sensor_t *s, uint16_t pot[FW_NJ], uint16_t cur[FW_NJ])
 {{
 {lines("    pot[{i}] = s->adc_pot{j};")}
-{lines("    cur[{i}] = s->adc_cur{j};")}
+{cur_lines}
 }}
 
 void fw_waypoint_q_deg(const struct proto_msgs_waypoint_t *m, float q_deg[FW_NJ])
@@ -189,17 +247,39 @@ void fw_pack_command(struct proto_msgs_command_t *m, const float duty[FW_NJ], ui
     m->faults = ({_uint(fb)})(faults & FW_FAULT_FIELD_MASK);
 }}
 """
+    if spec.torque_joints:
+        # the plain fw_pack_command of a device with torque joints: its pwm joints only
+        glue_c = glue_c.replace(lines("    m->duty{j} = FW_ENC_S16(command_duty{j}, duty[{i}]);"),
+                                lines("    m->duty{j} = FW_ENC_S16(command_duty{j}, duty[{i}]);",
+                                      spec.pwm_joints) or "    (void)duty;")
+        for j in spec.torque_joints:
+            glue_c = glue_c.replace(f"    m->enable{j} =", f"    m->dac{j} = 2048u; /* joint {j}: 0 V; "
+                                    "its torque reference: fw_pack_command_dac */\n    m->enable{j} =".replace("{j}", str(j)), 1)
+        glue_c += f"""
+void fw_pack_command_dac(struct proto_msgs_command_t *m, const float duty[FW_NJ], const uint16_t dac[FW_NJ],
+                         uint8_t enable, fw_faults_t faults)
+{{
+    fw_pack_command(m, duty, enable, faults);
+{lines("    m->dac{j} = (uint16_t)(dac[{i}] > 4095u ? 4095u : dac[{i}]);", spec.torque_joints)}
+}}
+"""
+    if spec.ft_sensor:
+        glue_c += ("\nvoid fw_sensor_ft(const struct proto_msgs_sensor_t *s, uint16_t ft[6])\n{\n"
+                   + "\n".join(f"    ft[{i}] = s->adc_{a};" for i, a in enumerate(FT_AXES)) + "\n}\n")
+    if spec.deadman:
+        glue_c += ("\nuint8_t fw_sensor_deadman(const struct proto_msgs_sensor_t *s)\n{\n"
+                   "    return (uint8_t)(s->deadman & 1u);\n}\n")
     return {"fw_joints.h": joints_h, "fw_glue.h": glue_h, "fw_glue.c": glue_c}
 
 
-def sources(n_joints: int) -> dict[str, str]:
-    """Every file of core/gen for ``n_joints`` joints, name -> text."""
-    n = check_joints(n_joints)
+def sources(spec_or_n: SpecLike) -> dict[str, str]:
+    """Every file of core/gen for a device (an int: ``n`` joints of the orthosis's class), name -> text."""
+    spec = as_spec(spec_or_n)
     with tempfile.TemporaryDirectory() as tmp:
         dbc = Path(tmp) / "catalogue.dbc"
-        dbc.write_text(catalogue_dbc(n))
+        dbc.write_text(catalogue_dbc(spec))
         out = _cantools(dbc, Path(tmp))
-    out.update(glue_sources(n))
+    out.update(glue_sources(spec))
     return out
 
 
@@ -211,7 +291,7 @@ def _write_if_changed(path: Path, text: str) -> bool:
     return True
 
 
-def generate(out_dir: Path, n_joints: int = 2) -> list[Path]:
+def generate(out_dir: Path, n_joints: SpecLike = 2) -> list[Path]:
     files = []
     for name, text in sources(n_joints).items():
         _write_if_changed(out_dir / name, text)
@@ -219,9 +299,10 @@ def generate(out_dir: Path, n_joints: int = 2) -> list[Path]:
     return files
 
 
-def make_tree(n_joints: int, dest: Path) -> list[Path]:
-    """The firmware's sources for ``n_joints`` joints in ``dest`` (see the module docstring)."""
-    n = check_joints(n_joints)
+def make_tree(n_joints: SpecLike, dest: Path) -> list[Path]:
+    """The firmware's sources for a device (an int: ``n`` joints of the orthosis's class) in
+    ``dest`` (see the module docstring)."""
+    n = as_spec(n_joints)
     mark = dest / TREE_MARK
     if dest.exists() and any(dest.iterdir()) and not mark.is_file():
         raise ValueError(f"--tree {dest}: a folder that is not empty and has no {TREE_MARK} (not made by "
@@ -259,16 +340,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--joints", type=int, default=None, help="with --tree: the device's joint count")
     ap.add_argument("--tree", type=Path, default=None,
                     help="write the firmware's source tree for --joints here")
+    ap.add_argument("--drives", default="", help="with --tree: one letter per joint, p (pwm) or t (torque); "
+                    "empty: all pwm")
+    ap.add_argument("--ft", action="store_true", help="with --tree: the device has the F/T sensor")
+    ap.add_argument("--deadman", action="store_true", help="with --tree: the device has a dead-man button")
     args = ap.parse_args(argv)
     if args.tree is not None or args.joints is not None:
         if args.tree is None or args.joints is None:
             ap.error("--joints and --tree go together")
         try:
-            written = make_tree(args.joints, args.tree)
+            spec = DeviceSpec.from_code(args.joints, args.drives, args.ft, args.deadman)
+            written = make_tree(spec, args.tree)
         except ValueError as err:
             print(f"codegen: {err}", file=sys.stderr)
             return 2
-        print(f"{args.tree}: {len(written)} file(s) written for {args.joints} joints")
+        print(f"{args.tree}: {len(written)} file(s) written for {_describe(spec)}")
         return 0
     if not args.check:
         if DBC_PATH.read_text() != catalogue_dbc(2):

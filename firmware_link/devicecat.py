@@ -19,6 +19,7 @@ any other N follows the same patterns:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Union
 
 from firmware_link.framing import PAYLOAD_LIMITS as FRAMING_PAYLOAD_LIMITS
 from firmware_link.framing import payload_limit
@@ -34,6 +35,109 @@ MAX_JOINTS = 8
 CAN_CLASSIC_MAX = 8
 
 
+#: the hardware classes of a joint's drive (docs/protocol.md, "Torque drives")
+DRIVES = ("pwm", "torque")
+
+
+@dataclass(frozen=True)
+class DeviceSpec:
+    """What the catalogue and the firmware need to know of a device.
+
+    ``drives[j]``: joint j + 1's hardware class: ``"pwm"`` (a pot and a current sensor on the
+    ADC, a PWM H-bridge and a DC gearmotor: the orthosis's) or ``"torque"`` (a pot on a bipolar
+    A/D, a D/A torque reference to a drive in torque mode with a servo-on line, no current
+    sensor). ``ft_sensor``: a 6-axis force/torque sensor at the handle through the A/D;
+    ``deadman``: a dead-man button (a digital input, 1 = pressed). ``drives`` defaults to all
+    ``"pwm"``; ``DeviceSpec(n)`` is the device ``catalogue_dbc(n)`` has always described.
+    """
+
+    n_joints: int
+    drives: tuple[str, ...] | None = None
+    ft_sensor: bool = False
+    deadman: bool = False
+
+    def __post_init__(self) -> None:
+        n = check_joints(self.n_joints)
+        drives = ("pwm",) * n if self.drives is None else tuple(self.drives)
+        if len(drives) != n:
+            raise ValueError(f"drives: {len(drives)} given for {n} joints; give one drive per joint "
+                             f"({' or '.join(map(repr, DRIVES))})")
+        for j, d in enumerate(drives, 1):
+            if d not in DRIVES:
+                raise ValueError(f"drives[{j - 1}]: {d!r} (joint {j}) is no drive class; use "
+                                 f"{' or '.join(map(repr, DRIVES))}")
+        for name in ("ft_sensor", "deadman"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: {getattr(self, name)!r} is not a bool")
+        object.__setattr__(self, "drives", drives)
+
+    @property
+    def joint_drives(self) -> tuple[str, ...]:
+        assert self.drives is not None
+        return self.drives
+
+    def is_torque(self, j: int) -> bool:
+        """Joint ``j`` (1-based) has a torque drive."""
+        return self.joint_drives[j - 1] == "torque"
+
+    @property
+    def pwm_joints(self) -> list[int]:
+        return [j for j in range(1, self.n_joints + 1) if not self.is_torque(j)]
+
+    @property
+    def torque_joints(self) -> list[int]:
+        return [j for j in range(1, self.n_joints + 1) if self.is_torque(j)]
+
+    @property
+    def plain(self) -> bool:
+        """All "pwm" without extras: today's catalogue of ``n_joints`` joints."""
+        return not self.torque_joints and not self.ft_sensor and not self.deadman
+
+    @property
+    def drives_code(self) -> str:
+        """One letter per joint, ``p`` (pwm) or ``t`` (torque): make's DRIVES=."""
+        return "".join("t" if d == "torque" else "p" for d in self.joint_drives)
+
+    @property
+    def tag(self) -> str:
+        """The build's name: ``nj<n>`` for a plain device, else ``nj<n>-<drives>[-ft][-dm]``
+        (make -C firmware computes the same: build/<variant>-<tag>)."""
+        tag = f"nj{self.n_joints}"
+        if self.torque_joints:
+            tag += f"-{self.drives_code}"
+        return tag + ("-ft" if self.ft_sensor else "") + ("-dm" if self.deadman else "")
+
+    def make_args(self) -> list[str]:
+        """The arguments of ``make -C firmware`` that build this device's firmware."""
+        args = [f"NJ={self.n_joints}"]
+        if self.torque_joints:
+            args.append(f"DRIVES={self.drives_code}")
+        if self.ft_sensor:
+            args.append("FT=1")
+        if self.deadman:
+            args.append("DEADMAN=1")
+        return args
+
+    @classmethod
+    def from_code(cls, n_joints: int, drives: str = "", ft_sensor: bool = False,
+                  deadman: bool = False) -> DeviceSpec:
+        """From make's arguments: ``drives`` one letter per joint (``p``/``t``; empty: all pwm)."""
+        if drives and set(drives) - {"p", "t"}:
+            raise ValueError(f"DRIVES={drives}: one letter per joint, p (pwm) or t (torque)")
+        d = tuple("torque" if c == "t" else "pwm" for c in drives) if drives else None
+        return cls(n_joints, d, ft_sensor, deadman)
+
+
+SpecLike = Union[int, DeviceSpec]
+
+
+def as_spec(spec_or_n: object) -> DeviceSpec:
+    """A DeviceSpec, or the plain one of an int joint count."""
+    if isinstance(spec_or_n, DeviceSpec):
+        return spec_or_n
+    return DeviceSpec(check_joints(spec_or_n))
+
+
 @dataclass(frozen=True)
 class JointParam:
     """A parameter with one value per joint: ``pattern`` with ``{j}`` the joint number, and the
@@ -44,6 +148,11 @@ class JointParam:
     id2: int
     #: the firmware's name of the field (firmware/core/gen/fw_joints.h FW_JP_<kind>)
     kind: str
+    #: the drive classes whose joints have it (None: every joint)
+    drives: tuple[str, ...] | None = None
+
+    def applies(self, spec: DeviceSpec, j: int) -> bool:
+        return self.drives is None or spec.joint_drives[j - 1] in self.drives
 
     def name(self, j: int) -> str:
         return self.pattern.format(j=j)
@@ -56,9 +165,9 @@ class JointParam:
         return self.id1 + PARAM_JOINT_STRIDE * (j - 1)
 
 
-def _jp(pattern: str, id1: int, id2: int) -> JointParam:
+def _jp(pattern: str, id1: int, id2: int, drives: tuple[str, ...] | None = None) -> JointParam:
     kind = pattern.replace("{j}", "").replace("__", "_").rstrip("_")
-    return JointParam(pattern, id1, id2, kind)
+    return JointParam(pattern, id1, id2, kind, drives)
 
 
 def _g(name: str, pid: int) -> tuple[str, int]:
@@ -70,7 +179,7 @@ def _g(name: str, pid: int) -> tuple[str, int]:
 PARAM_TABLE: tuple[tuple[str, int] | tuple[JointParam, ...], ...] = (
     (_jp("KP{j}", 0, 1),), (_jp("KI{j}", 2, 3),), (_jp("KD{j}", 4, 5),),
     (_jp("POT{j}_ZERO_COUNTS", 10, 12), _jp("POT{j}_DEG_PER_COUNT", 11, 13)),
-    (_jp("CUR{j}_ZERO_COUNTS", 14, 16), _jp("CUR{j}_AMPS_PER_COUNT", 15, 17)),
+    (_jp("CUR{j}_ZERO_COUNTS", 14, 16, ("pwm",)), _jp("CUR{j}_AMPS_PER_COUNT", 15, 17, ("pwm",))),
     _g("MOTOR_R_OHM", 20), _g("MOTOR_KT_OUT", 21), _g("MOTOR_KE_OUT", 22), _g("SUPPLY_V", 23),
     _g("TAU_MAX", 24), _g("DUTY_MAX", 25), _g("BACKEMF_COMP", 26), _g("SPEED_FILTER_HZ", 27),
     _g("TRAJ_STEEPNESS", 30), _g("TRAJ_SHAPE", 31),
@@ -96,9 +205,29 @@ PARAM_TABLE: tuple[tuple[str, int] | tuple[JointParam, ...], ...] = (
     _g("EST_Q_ACC", 124), _g("EST_R", 125),
 )
 
-#: every per-joint parameter, in table order
+#: the parameters of the torque class and the device extras (docs/protocol.md "Torque drives"),
+#: after PARAM_TABLE and only on a device that has them: (what the device needs, the items)
+#: "torque": a torque joint; "ft": the F/T sensor; "deadman": the dead-man button
+EXTRA_PARAM_TABLE: tuple[tuple[str, tuple[tuple[str, int] | tuple[JointParam, ...], ...]], ...] = (
+    ("torque", ((_jp("TQ{j}_NM_PER_VOLT", 130, 131, ("torque",)), _jp("TQ{j}_MAX_NM", 132, 133, ("torque",))),
+                _g("DAC_ZERO_COUNTS", 134), _g("DAC_VOLTS_PER_COUNT", 135))),
+    ("ft", (_g("FT_ZERO_COUNTS", 140), _g("FT_N_PER_COUNT", 141), _g("FT_NM_PER_COUNT", 142),
+            _g("INTERACTION_LIMIT_N", 143))),
+    ("deadman", (_g("DEADMAN_MS", 144),)),
+)
+
+
+def _has(spec: DeviceSpec, need: str) -> bool:
+    return {"torque": bool(spec.torque_joints), "ft": spec.ft_sensor, "deadman": spec.deadman}[need]
+
+#: every per-joint parameter of the orthosis's class, in table order
 JOINT_PARAMS: tuple[JointParam, ...] = tuple(
-    p for item in PARAM_TABLE if isinstance(item[0], JointParam) for p in item
+    p for item in PARAM_TABLE if isinstance(item[0], JointParam) for p in item  # type: ignore[misc]
+)
+#: the per-joint parameters of the extras (the torque class's TQ{j}_NM_PER_VOLT, TQ{j}_MAX_NM)
+EXTRA_JOINT_PARAMS: tuple[JointParam, ...] = tuple(
+    p for _, items in EXTRA_PARAM_TABLE for item in items if isinstance(item[0], JointParam)
+    for p in item  # type: ignore[misc]
 )
 
 
@@ -115,35 +244,86 @@ def check_joints(n_joints: object) -> int:
     return n_joints
 
 
-def param_ids(n_joints: int) -> list[tuple[str, int]]:
-    """The PARAM value table for ``n_joints`` joints, (name, id) in catalogue order."""
-    n = check_joints(n_joints)
-    out: list[tuple[str, int]] = []
-    for item in PARAM_TABLE:
+def param_items(spec_or_n: SpecLike) -> list[tuple[str, int] | tuple[JointParam, ...]]:
+    """The PARAM table's items a device has: PARAM_TABLE, then the extras it needs."""
+    spec = as_spec(spec_or_n)
+    items = list(PARAM_TABLE)
+    for need, extra in EXTRA_PARAM_TABLE:
+        if _has(spec, need):
+            items.extend(extra)
+    return items
+
+
+def joint_param_entries(spec_or_n: SpecLike) -> list[tuple[JointParam, int]]:
+    """Every (per-joint parameter, joint) the device has, in catalogue order."""
+    spec = as_spec(spec_or_n)
+    out = []
+    for item in param_items(spec):
         if isinstance(item[0], JointParam):
-            for j in range(1, n + 1):
-                out.extend((p.name(j), p.id(j)) for p in item)
-        else:
-            out.append(item)
+            for p in item:
+                assert isinstance(p, JointParam)
+                out.extend((p, j) for j in range(1, spec.n_joints + 1) if p.applies(spec, j))
     return out
 
 
-def status_bits(n_joints: int) -> int:
-    """Width of SENSOR.status: one DIAG bit per H-bridge, at least today's 4."""
-    return max(4, check_joints(n_joints))
+def param_ids(spec_or_n: SpecLike) -> list[tuple[str, int]]:
+    """The PARAM value table of a device (an int: ``n`` joints of the orthosis's class), (name, id)
+    in catalogue order."""
+    spec = as_spec(spec_or_n)
+    out: list[tuple[str, int]] = []
+    for item in param_items(spec):
+        if isinstance(item[0], JointParam):
+            for j in range(1, spec.n_joints + 1):
+                out.extend((p.name(j), p.id(j)) for p in item  # type: ignore[union-attr]
+                           if p.applies(spec, j))  # type: ignore[union-attr]
+        else:
+            out.append(item)  # type: ignore[arg-type]
+    return out
 
 
-def fault_names(n_joints: int) -> list[str]:
-    """COMMAND.faults bit by bit (bit i = element i): the orthosis's layout for N = 2."""
-    n = check_joints(n_joints)
-    return (["LINK_SILENCE", "BAD_FRAMES"] + [f"POT{j}" for j in range(1, n + 1)]
-            + [f"CUR{j}" for j in range(1, n + 1)] + [f"DIAG{j}" for j in range(1, n + 1)]
-            + ["WALL_GUARD", "OVERCURRENT", "JOINT_LIMIT", "INTERACTION"])
+def status_bits(spec_or_n: SpecLike) -> int:
+    """Width of SENSOR.status: one bit per joint (an H-bridge's DIAG; a torque joint's bit is
+    reserved, 0), at least today's 4."""
+    return max(4, as_spec(spec_or_n).n_joints)
 
 
-def fault_bits(n_joints: int) -> int:
+def fault_names(spec_or_n: SpecLike) -> list[str]:
+    """COMMAND.faults bit by bit (bit i = element i): the orthosis's layout for N = 2. A torque
+    joint keeps its CUR and DIAG bits (never set: it has no current sensor or H-bridge); a device
+    with a dead-man button has DEADMAN after INTERACTION."""
+    spec = as_spec(spec_or_n)
+    js = range(1, spec.n_joints + 1)
+    return (["LINK_SILENCE", "BAD_FRAMES"] + [f"POT{j}" for j in js]
+            + [f"CUR{j}" for j in js] + [f"DIAG{j}" for j in js]
+            + ["WALL_GUARD", "OVERCURRENT", "JOINT_LIMIT", "INTERACTION"]
+            + (["DEADMAN"] if spec.deadman else []))
+
+
+def fault_bits(spec_or_n: SpecLike) -> int:
     """Width of COMMAND.faults: every fault bit, at least today's 14."""
-    return max(14, len(fault_names(n_joints)))
+    return max(14, len(fault_names(spec_or_n)))
+
+
+#: the F/T sensor's channels in SENSOR (adc_fx .. adc_tz), forces then torques
+FT_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
+#: width of a D/A count (dac{j}) and of an A/D count
+DAC_BITS = 12
+
+
+def command_joint_bits(spec: DeviceSpec, j: int) -> int:
+    """COMMAND bits of joint j's output: duty (16, signed) or D/A counts (12, unsigned)."""
+    return DAC_BITS if spec.is_torque(j) else 16
+
+
+def sensor_bits(spec: DeviceSpec) -> int:
+    n = spec.n_joints
+    return (12 + status_bits(spec) + 12 * n + 12 * len(spec.pwm_joints)
+            + (12 * len(FT_AXES) if spec.ft_sensor else 0) + (1 if spec.deadman else 0))
+
+
+def command_bits(spec: DeviceSpec) -> int:
+    return (16 + sum(command_joint_bits(spec, j) for j in range(1, spec.n_joints + 1)) + spec.n_joints
+            + fault_bits(spec))
 
 
 def _sg(name: str, start: int, length: int, signed: bool, factor: str, lo: str, hi: str, unit: str,
@@ -209,7 +389,8 @@ _CLOCK = """BO_ 66 CLOCK: 6 RIG
 """
 
 
-def _messages(n: int) -> list[str]:
+def _messages(spec: DeviceSpec) -> list[str]:
+    n = spec.n_joints
     js = range(1, n + 1)
     out = [_HEADER]
     # WAYPOINT: index, t, q1..qN
@@ -217,23 +398,37 @@ def _messages(n: int) -> list[str]:
            _sg("t", 8, 24, False, "0.001", "0", "16777.215", "s", "FW")]
     sig += [_sg(f"q{j}", 32 + 16 * (j - 1), 16, True, "0.01", "-327.68", "327.67", "deg", "FW") for j in js]
     out.append(_bo(35, "WAYPOINT", 32 + 16 * n, "RIG", sig))
-    # SENSOR: tick, status, adc_pot1..N, adc_cur1..N
-    sb = status_bits(n)
+    # SENSOR: tick, status, adc_pot1..N, adc_cur{j} of each pwm joint, [adc_fx..adc_tz], [deadman]
+    sb = status_bits(spec)
     sig = [_sg("tick", 0, 12, False, "1", "0", "4095", "tick", "FW"),
            _sg("status", 12, sb, False, "1", "0", str((1 << sb) - 1), "", "FW")]
-    base = 12 + sb
-    sig += [_sg(f"adc_pot{j}", base + 12 * (j - 1), 12, False, "1", "0", "4095", "count", "FW") for j in js]
-    sig += [_sg(f"adc_cur{j}", base + 12 * (n + j - 1), 12, False, "1", "0", "4095", "count", "FW")
-            for j in js]
-    out.append(_bo(64, "SENSOR", base + 24 * n, "RIG", sig))
-    # COMMAND: tick_echo, state, duty1..N, enable1..N, faults
-    fb = fault_bits(n)
+    at = 12 + sb
+    names = [f"adc_pot{j}" for j in js] + [f"adc_cur{j}" for j in spec.pwm_joints]
+    names += [f"adc_{a}" for a in FT_AXES] if spec.ft_sensor else []
+    for name in names:
+        sig.append(_sg(name, at, 12, False, "1", "0", "4095", "count", "FW"))
+        at += 12
+    if spec.deadman:
+        sig.append(_sg("deadman", at, 1, False, "1", "0", "1", "", "FW"))
+        at += 1
+    assert at == sensor_bits(spec)
+    out.append(_bo(64, "SENSOR", at, "RIG", sig))
+    # COMMAND: tick_echo, state, per joint duty{j} (pwm) or dac{j} (torque), enable1..N, faults
+    fb = fault_bits(spec)
     sig = [_sg("tick_echo", 0, 12, False, "1", "0", "4095", "tick", "RIG"),
            _sg("state", 12, 4, False, "1", "0", "15", "", "RIG")]
-    sig += [_sg(f"duty{j}", 16 + 16 * (j - 1), 16, True, "0.0001", "-1", "1", "", "RIG") for j in js]
-    sig += [_sg(f"enable{j}", 16 + 16 * n + (j - 1), 1, False, "1", "0", "1", "", "RIG") for j in js]
-    sig.append(_sg("faults", 16 + 17 * n, fb, False, "1", "0", str((1 << fb) - 1), "", "RIG"))
-    out.append(_bo(65, "COMMAND", 16 + 17 * n + fb, "FW", sig))
+    at = 16
+    for j in js:
+        if spec.is_torque(j):
+            sig.append(_sg(f"dac{j}", at, DAC_BITS, False, "1", "0", "4095", "count", "RIG"))
+        else:
+            sig.append(_sg(f"duty{j}", at, 16, True, "0.0001", "-1", "1", "", "RIG"))
+        at += command_joint_bits(spec, j)
+    sig += [_sg(f"enable{j}", at + (j - 1), 1, False, "1", "0", "1", "", "RIG") for j in js]
+    at += n
+    sig.append(_sg("faults", at, fb, False, "1", "0", str((1 << fb) - 1), "", "RIG"))
+    assert at + fb == command_bits(spec)
+    out.append(_bo(65, "COMMAND", at + fb, "FW", sig))
     out.append(_CLOCK)
     # TELEM_REF: tick, controller, q_d1..N, bad_frames
     sig = [_sg("tick", 0, 12, False, "1", "0", "4095", "tick", "RIG"),
@@ -259,10 +454,13 @@ def _messages(n: int) -> list[str]:
     return out
 
 
-def _comments(n: int) -> list[str]:
+def _comments(spec: DeviceSpec) -> list[str]:
+    n = spec.n_joints
     js = range(1, n + 1)
     joints = {1: "its joint", 2: "both joints"}.get(n, f"all {n} joints")
-    status = "; ".join(f"bit {j - 1}: H-bridge {j} DIAG asserted" for j in js)
+    status = "; ".join(f"bit {j - 1}: " + ("reserved (0), joint {j}'s torque drive".format(j=j)
+                                           if spec.is_torque(j) else f"H-bridge {j} DIAG asserted")
+                       for j in js)
     lines = [
         'CM_ BO_ 16 "Rig to firmware: opens the handshake. pacing 0 = lockstep, 1 = real time.";',
         'CM_ BO_ 17 "Firmware to rig: answers HELLO with its protocol and firmware versions.";',
@@ -272,8 +470,15 @@ def _comments(n: int) -> list[str]:
         'first refused PARAM / WAYPOINT (0xFFFF / 0xFF: none).";',
         'CM_ BO_ 34 "Rig to firmware: one named parameter (gains, calibration, limits), IEEE-754 float.";',
         f'CM_ BO_ 35 "Rig to firmware: one therapy waypoint, {joints}, at time t from the start.";',
-        'CM_ BO_ 64 "Rig to firmware, once per tick: raw 12-bit ADC counts and the H-bridge DIAG pins.";',
-        'CM_ BO_ 65 "Firmware to rig: PWM duties and enables answering SENSOR or CLOCK tick_echo.";',
+        ('CM_ BO_ 64 "Rig to firmware, once per tick: raw 12-bit ADC counts and the H-bridge DIAG pins.";'
+         if spec.plain else
+         'CM_ BO_ 64 "Rig to firmware, once per tick: raw 12-bit ADC and A/D counts, the H-bridge DIAG pins'
+         + (', the F/T sensor (offset binary, 2048 = 0 V)' if spec.ft_sensor else '')
+         + (', the dead-man button (1 = pressed)' if spec.deadman else '') + '.";'),
+        ('CM_ BO_ 65 "Firmware to rig: PWM duties and enables answering SENSOR or CLOCK tick_echo.";'
+         if not spec.torque_joints else
+         'CM_ BO_ 65 "Firmware to rig: PWM duties, D/A torque references (offset binary, 2048 = 0 V) and '
+         'enables (servo-on) answering SENSOR or CLOCK tick_echo.";'),
         'CM_ BO_ 66 "Rig to firmware: the tick advanced but no SENSOR frame was delivered (reason), or a '
         'resynchronisation after a silence; tick_full is the tick counter, not wrapped.";',
         'CM_ BO_ 80 "Firmware to rig, each control step: desired angles and the firmware\'s bad-frame '
@@ -297,7 +502,8 @@ def _comments(n: int) -> list[str]:
     return lines
 
 
-def _attributes(n: int) -> list[str]:
+def _attributes(spec: DeviceSpec) -> list[str]:
+    n = spec.n_joints
     js = range(1, n + 1)
 
     def tf(frame_id: int, sig: str, field: str) -> str:
@@ -305,7 +511,8 @@ def _attributes(n: int) -> list[str]:
 
     lines = ['BA_DEF_ SG_ "TickField" STRING ;', 'BA_DEF_ SG_ "TickDefault" FLOAT -1000000 1000000;',
              'BA_DEF_DEF_ "TickField" "";', 'BA_DEF_DEF_ "TickDefault" 0;', tf(65, "state", "fw_state")]
-    lines += [tf(65, f"duty{j}", f"duty[{j - 1}]") for j in js]
+    lines += [tf(65, f"dac{j}", f"dac[{j - 1}]") if spec.is_torque(j) else tf(65, f"duty{j}", f"duty[{j - 1}]")
+              for j in js]
     lines += [tf(65, f"enable{j}", f"enable[{j - 1}]") for j in js]
     lines.append(tf(65, "faults", "fw_faults"))
     lines += [tf(80, f"q_d{j}", f"q_d[{j - 1}]") for j in js]
@@ -319,8 +526,8 @@ def _attributes(n: int) -> list[str]:
     return lines
 
 
-def _values(n: int) -> list[str]:
-    params = " ".join(f'{pid} "{name}"' for name, pid in param_ids(n))
+def _values(spec: DeviceSpec) -> list[str]:
+    params = " ".join(f'{pid} "{name}"' for name, pid in param_ids(spec))
     return [
         'VAL_ 16 pacing 0 "LOCKSTEP" 1 "REALTIME" ;',
         'VAL_ 32 controller 0 "PID" 1 "SMC" 2 "ASMC" 3 "FSMC" ;',
@@ -332,24 +539,28 @@ def _values(n: int) -> list[str]:
     ]
 
 
-def catalogue_dbc(n_joints: int) -> str:
-    """The DBC text of the catalogue for ``n_joints`` joints (2: firmware_link/catalogue.dbc)."""
-    n = check_joints(n_joints)
-    parts = ["\n".join(_messages(n)).rstrip("\n"), "\n".join(_comments(n)), "\n".join(_attributes(n)),
-             "SIG_VALTYPE_ 34 value : 1;", "\n".join(_values(n))]
+def catalogue_dbc(spec_or_n: SpecLike) -> str:
+    """The DBC text of a device's catalogue: an int ``n`` is ``n`` joints of the orthosis's class
+    (2: firmware_link/catalogue.dbc), a :class:`DeviceSpec` any device (a plain one, all "pwm"
+    without extras, gives the int's text byte for byte)."""
+    spec = as_spec(spec_or_n)
+    parts = ["\n".join(_messages(spec)).rstrip("\n"), "\n".join(_comments(spec)),
+             "\n".join(_attributes(spec)), "SIG_VALTYPE_ 34 value : 1;", "\n".join(_values(spec))]
     return "\n\n".join(parts) + "\n"
 
 
-def message_lengths(n_joints: int) -> dict[str, int]:
-    """Payload bytes of each message for ``n_joints`` joints (without parsing the DBC)."""
-    n = check_joints(n_joints)
+def message_lengths(spec_or_n: SpecLike) -> dict[str, int]:
+    """Payload bytes of each message of a device (without parsing the DBC)."""
+    spec = as_spec(spec_or_n)
+    n = spec.n_joints
     return {"HELLO": 4, "IDENT": 8, "CONFIG": 8, "CONFIG_ACK": 8, "PARAM": 6, "CLOCK": 6,
-            "WAYPOINT": 4 + 2 * n, "SENSOR": (12 + status_bits(n) + 24 * n + 7) // 8,
-            "COMMAND": (16 + 17 * n + fault_bits(n) + 7) // 8, "TELEM_REF": 4 + 2 * n,
+            "WAYPOINT": 4 + 2 * n, "SENSOR": (sensor_bits(spec) + 7) // 8,
+            "COMMAND": (command_bits(spec) + 7) // 8, "TELEM_REF": 4 + 2 * n,
             "TELEM_CTRL": 4 * n, "TELEM_GAIN": 4 * n, "TELEM_IMP": 4 + 2 * n}
 
 
-def framing_payload_limit(n_joints: int) -> int:
-    """The serial framing's payload limit a device of ``n_joints`` joints needs: 16 bytes (the
-    orthosis's) up to 4 joints, 32 beyond."""
-    return payload_limit(max(message_lengths(n_joints).values()))
+def framing_payload_limit(spec_or_n: SpecLike) -> int:
+    """The serial framing's payload limit a device needs: 16 bytes (the orthosis's) up to 4 joints
+    of the orthosis's class, 32 beyond (the exoskeleton's 7 torque joints with the F/T sensor and
+    the dead-man: SENSOR 22 bytes, TELEM_CTRL 28, within 32)."""
+    return payload_limit(max(message_lengths(spec_or_n).values()))

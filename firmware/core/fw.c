@@ -91,6 +91,46 @@ static void set_defaults(fw_params_t *p)
     p->overcurrent_ms = 200.0f;
     p->interaction_limit = 0.25f;
     p->interaction_ms = 20.0f;
+    for (j = 0; j < FW_NJ; ++j) {
+        p->tq_nm_per_volt[j] = 1.0f;
+        p->tq_max_nm[j] = 1.0f;
+    }
+    p->dac_zero_counts = 2048.0f;
+    p->dac_volts_per_count = 20.0f / 4096.0f;
+    p->ft_zero_counts = 2048.0f;
+    p->ft_n_per_count = 125.0f / 2048.0f;
+    p->ft_nm_per_count = 3.0f / 2048.0f;
+    p->interaction_limit_n = 20.0f;
+    p->deadman_ms = 20.0f;
+}
+
+/* A torque joint's D/A counts for a joint torque: the drive chain's limit, then the card's
+ * volts, rounded to the nearest count inside 0..FW_DAC_MAX (docs/protocol.md "Torque drives") */
+static uint16_t dac_counts(const fw_params_t *p, int j, float tau)
+{
+    float c;
+    if (tau > p->tq_max_nm[j]) {
+        tau = p->tq_max_nm[j];
+    } else if (tau < -p->tq_max_nm[j]) {
+        tau = -p->tq_max_nm[j];
+    }
+    c = p->dac_zero_counts + tau / p->tq_nm_per_volt[j] / p->dac_volts_per_count;
+    if (!(c > 0.0f)) {
+        return 0u; /* also NaN */
+    }
+    if (c >= (float)FW_DAC_MAX) {
+        return (uint16_t)FW_DAC_MAX;
+    }
+    return (uint16_t)(c + 0.5f);
+}
+
+/* every D/A output at 0 V (its zero count) */
+static void zero_dacs(fw_t *fw)
+{
+    int j;
+    for (j = 0; j < FW_NJ; ++j) {
+        fw->dac[j] = dac_counts(&fw->p, j, 0.0f);
+    }
 }
 
 void fw_init(fw_t *fw, const fw_io_t *io)
@@ -106,6 +146,7 @@ void fw_init(fw_t *fw, const fw_io_t *io)
     fw->bad_waypoint = 0xFFu;
     set_defaults(&fw->p);
     traj_init(&fw->traj);
+    zero_dacs(fw);
 }
 
 static fw_status_t send(fw_t *fw, uint16_t id, const uint8_t *buf, size_t len)
@@ -139,14 +180,17 @@ static void control_reset(fw_t *fw)
     fw->w = 1.0f;
     fw->have_prev = 0;
     fw->enable = 0u;
+    zero_dacs(fw);
 }
 
+/* every output off: duties 0, every D/A at 0 V, every bridge and servo-on off */
 static void zero_duties(fw_t *fw)
 {
     int j;
     for (j = 0; j < FW_NJ; ++j) {
         fw->duty[j] = 0.0f;
     }
+    zero_dacs(fw);
     fw->enable = 0u;
 }
 
@@ -206,6 +250,9 @@ static fw_status_t on_hello(fw_t *fw, const uint8_t *payload, size_t len)
 }
 
 static int finite_pos(float v) { return isfinite(v) && v > 0.0f; }
+#if FW_DRIVE_TORQUE_MASK || FW_FT_SENSOR || FW_DEADMAN
+static int in_range(float v, float lo, float hi) { return isfinite(v) && v >= lo && v <= hi; }
+#endif
 
 static void set_param(fw_t *fw, uint16_t pid, float v)
 {
@@ -243,6 +290,10 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
         case FW_JP_FSMC_S_SCALE: p->fsmc.s_scale[j] = v; ok = finite_pos(v); break;
         case FW_JP_FSMC_DS_SCALE: p->fsmc.ds_scale[j] = v; ok = finite_pos(v); break;
         case FW_JP_MODEL_M: p->model.m[j] = v; ok = finite_pos(v); break;
+#if FW_DRIVE_TORQUE_MASK
+        case FW_JP_TQ_NM_PER_VOLT: p->tq_nm_per_volt[j] = v; ok = finite_pos(v); break;
+        case FW_JP_TQ_MAX_NM: p->tq_max_nm[j] = v; ok = finite_pos(v); break;
+#endif
         case FW_JP_COUNT:
         default: ok = 0; break;
         }
@@ -303,6 +354,19 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
         case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_TAU_CHOICE: p->est_q_tau = v; ok = finite_pos(v); break;
         case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_ACC_CHOICE: p->est_q_acc = v; ok = ok && v >= 0.0f; break;
         case PROTO_MSGS_PARAM_PARAM_ID_EST_R_CHOICE: p->est_r = v; ok = finite_pos(v); break;
+#if FW_DRIVE_TORQUE_MASK
+        case PROTO_MSGS_PARAM_PARAM_ID_DAC_ZERO_COUNTS_CHOICE: p->dac_zero_counts = v; ok = in_range(v, 0.0f, (float)FW_DAC_MAX); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_DAC_VOLTS_PER_COUNT_CHOICE: p->dac_volts_per_count = v; ok = finite_pos(v); break;
+#endif
+#if FW_FT_SENSOR
+        case PROTO_MSGS_PARAM_PARAM_ID_FT_ZERO_COUNTS_CHOICE: p->ft_zero_counts = v; ok = in_range(v, 0.0f, (float)FW_ADC_MAX); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_FT_N_PER_COUNT_CHOICE: p->ft_n_per_count = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_FT_NM_PER_COUNT_CHOICE: p->ft_nm_per_count = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_INTERACTION_LIMIT_N_CHOICE: p->interaction_limit_n = v; ok = finite_pos(v); break;
+#endif
+#if FW_DEADMAN
+        case PROTO_MSGS_PARAM_PARAM_ID_DEADMAN_MS_CHOICE: p->deadman_ms = v; ok = in_range(v, 0.0f, 1000.0f); break;
+#endif
         default: ok = 0; break;
         }
     }
@@ -396,6 +460,8 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
         memset(fw->overcurrent_ticks, 0, sizeof(fw->overcurrent_ticks));
         memset(fw->overcurrent_quiet, 0, sizeof(fw->overcurrent_quiet));
         memset(fw->interaction_ticks, 0, sizeof(fw->interaction_ticks));
+        fw->ft_over_ticks = 0u;
+        fw->deadman_released = 0u;
         fw->have_tick = 0;
         /* the wall-clock watchdog starts at the first SENSOR or CLOCK after CONFIG,
          * not at CONFIG: the rig may take a while to start its simulation */
@@ -539,8 +605,9 @@ static void control_step(fw_t *fw, const uint16_t adc_pot[FW_NJ], const uint16_t
         }
         fw->prev_q[j] = in.q[j];
         in.dq[j] = fw->omega_f[j];
-        /* the motor torque the observer balances: measured (Kt_out I) or commanded */
-        tau_m[j] = p->est_source ? fw->tau[j] : p->motor.kt_out * amps;
+        /* the motor torque the observer balances: measured (Kt_out I) or commanded (a torque
+         * drive has no current sensor: always its command) */
+        tau_m[j] = (p->est_source || FW_DRIVE_TORQUE(j)) ? fw->tau[j] : p->motor.kt_out * amps;
     }
     fw->have_prev = 1;
     in.dt = dt;
@@ -561,8 +628,9 @@ static void control_step(fw_t *fw, const uint16_t adc_pot[FW_NJ], const uint16_t
             fw->f_hat[j] = in.f_hat[j] = fw->est.r[j];
         }
     }
-    /* SR-6 the device must not force the patient beyond the physician's limit */
-    for (j = 0; j < FW_NJ; ++j) {
+    /* SR-6 the device must not force the patient beyond the physician's limit: from the observer's
+     * estimate here, from the F/T sensor's measured force in on_sensor on a device that has one */
+    for (j = 0; j < FW_NJ && !FW_FT_SENSOR; ++j) {
         if (fabsf(in.f_hat[j]) > p->interaction_limit) {
             fw->interaction_ticks[j] += fw->period_ticks;
             if ((float)fw->interaction_ticks[j] * 1000.0f / (float)fw->tick_rate_hz >= p->interaction_ms) {
@@ -628,7 +696,12 @@ static void control_step(fw_t *fw, const uint16_t adc_pot[FW_NJ], const uint16_t
         fw->s[j] = out.s[j];
         fw->k_a[j] = out.k_a[j];
         fw->k_b[j] = out.k_b[j];
-        fw->duty[j] = motor_duty(&p->motor, tau, in.dq[j]);
+        if (FW_DRIVE_TORQUE(j)) {
+            fw->duty[j] = 0.0f;
+            fw->dac[j] = dac_counts(p, j, tau); /* the drive in torque mode: a torque reference */
+        } else {
+            fw->duty[j] = motor_duty(&p->motor, tau, in.dq[j]);
+        }
     }
     fw->enable = FW_ENABLE_ALL;
 }
@@ -680,7 +753,11 @@ static fw_status_t send_outputs(fw_t *fw)
 
     c.tick_echo = fw->tick_raw;
     c.state = (uint8_t)fw->state;
+#if FW_DRIVE_TORQUE_MASK
+    fw_pack_command_dac(&c, fw->duty, fw->dac, fw->enable, fw->faults);
+#else
     fw_pack_command(&c, fw->duty, fw->enable, fw->faults);
+#endif
     (void)proto_msgs_command_pack(buf, &c, sizeof(buf));
     if (send(fw, PROTO_MSGS_COMMAND_FRAME_ID, buf, PROTO_MSGS_COMMAND_LENGTH) != FW_OK) {
         st = FW_ERR_SEND;
@@ -705,6 +782,53 @@ static void try_recover(fw_t *fw)
         emit(fw, FW_EV_SAFE_EXIT);
     }
 }
+
+#if FW_FT_SENSOR
+/* SR-6 with the F/T sensor: the handle's measured force |F| above INTERACTION_LIMIT_N for
+ * INTERACTION_MS -> SAFE (INTERACTION), timed from the first sample above the limit; a sample at
+ * or below it restarts the timer */
+static void check_ft(fw_t *fw, const struct proto_msgs_sensor_t *s, uint32_t gap)
+{
+    uint16_t raw[6];
+    float f2 = 0.0f;
+    int k;
+    fw_sensor_ft(s, raw);
+    for (k = 0; k < 6; ++k) {
+        const float per = k < 3 ? fw->p.ft_n_per_count : fw->p.ft_nm_per_count;
+        fw->ft[k] = ((float)raw[k] - fw->p.ft_zero_counts) * per;
+        if (k < 3) {
+            f2 += fw->ft[k] * fw->ft[k];
+        }
+    }
+    if (f2 > fw->p.interaction_limit_n * fw->p.interaction_limit_n) {
+        fw->ft_over_ticks += fw->ft_over_ticks ? gap : 1u;
+        if ((float)fw->ft_over_ticks * 1000.0f / (float)fw->tick_rate_hz >= fw->p.interaction_ms) {
+            enter_safe(fw, FW_FAULT_INTERACTION);
+        }
+    } else {
+        fw->ft_over_ticks = 0u;
+    }
+}
+#endif
+
+#if FW_DEADMAN
+/* The dead-man button: read released (0) on every SENSOR for DEADMAN_MS -> SAFE (DEADMAN,
+ * latched); pressing it again before then restarts the debounce */
+static void check_deadman(fw_t *fw, const struct proto_msgs_sensor_t *s)
+{
+    if (fw_sensor_deadman(s)) {
+        fw->deadman_released = 0u;
+        return;
+    }
+    if (!fw->deadman_released) {
+        fw->deadman_released = 1u;
+        fw->deadman_since = fw->tick;
+    }
+    if ((float)(fw->tick - fw->deadman_since) * 1000.0f / (float)fw->tick_rate_hz >= fw->p.deadman_ms) {
+        enter_safe(fw, FW_FAULT_DEADMAN);
+    }
+}
+#endif
 
 static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint32_t now_us)
 {
@@ -738,14 +862,19 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
             const float c = (float)pot[j];
             const float amps = ((float)cur[j] - fw->p.cur[j].zero_counts) * fw->p.cur[j].per_count;
             check_plausible(fw, j, c <= margin || c >= (float)FW_ADC_MAX - margin, FW_FAULT_POT(j));
-            check_plausible(fw, FW_NJ + j, fabsf(amps) > fw->p.current_max_a, FW_FAULT_CUR(j));
+            if (!FW_DRIVE_TORQUE(j)) {
+                /* SR-1's current sensor and SR-2: a pwm joint's (a torque drive has neither) */
+                check_plausible(fw, FW_NJ + j, fabsf(amps) > fw->p.current_max_a, FW_FAULT_CUR(j));
+            }
             /* SR-2 sustained overcurrent: |I| above the limit for overcurrent_ms, timed from
              * the first sample above it. The timer restarts only after
              * FW_OVERCURRENT_RELEASE_MS with every sample at or below the limit: the sensor's
              * 12 mA counts and its noise put samples below the limit while the true current
              * is just above it, and a timer that restarts (or counts down) on them runs late
              * (docs/safety.md) */
-            if (fabsf(amps) > fw->p.overcurrent_a) {
+            if (FW_DRIVE_TORQUE(j)) {
+                /* no current sensor */
+            } else if (fabsf(amps) > fw->p.overcurrent_a) {
                 fw->overcurrent_ticks[j] += fw->overcurrent_ticks[j] ? gap : 1u;
                 fw->overcurrent_quiet[j] = 0u;
             } else if (fw->overcurrent_ticks[j] > 0u) {
@@ -769,11 +898,18 @@ static fw_status_t on_sensor(fw_t *fw, const uint8_t *payload, size_t len, uint3
             }
         }
         for (j = 0; j < FW_NJ; ++j) {
-            if ((((unsigned)s.status >> (unsigned)j) & 1u) != 0u) {
+            /* a torque joint's status bit is reserved: it has no H-bridge */
+            if (!FW_DRIVE_TORQUE(j) && (((unsigned)s.status >> (unsigned)j) & 1u) != 0u) {
                 enter_safe(fw, FW_FAULT_DIAG(j));
             }
         }
     }
+#if FW_FT_SENSOR
+    check_ft(fw, &s, gap);
+#endif
+#if FW_DEADMAN
+    check_deadman(fw, &s);
+#endif
     if (!control_tick(fw)) {
         return FW_OK;
     }

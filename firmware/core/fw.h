@@ -43,6 +43,11 @@ typedef enum { FW_STATE_IDLE = 0, FW_STATE_RUN = 1, FW_STATE_SAFE = 2 } fw_state
 #define FW_FAULT_OVERCURRENT ((fw_faults_t)(1u << (3 + 3 * FW_NJ)))
 #define FW_FAULT_JOINT_LIMIT ((fw_faults_t)(1u << (4 + 3 * FW_NJ)))
 #define FW_FAULT_INTERACTION ((fw_faults_t)(1u << (5 + 3 * FW_NJ)))
+/* The dead-man button released for DEADMAN_MS (a device with one: FW_DEADMAN). Latched: it clears
+ * only with a new CONFIG (or HELLO), never by pressing the button again (docs/protocol.md). */
+#if FW_DEADMAN
+#define FW_FAULT_DEADMAN ((fw_faults_t)(1u << FW_FAULT_DEADMAN_BIT))
+#endif
 /* Faults that clear by themselves once good SENSOR frames resume. */
 #define FW_FAULTS_SELF_CLEARING ((fw_faults_t)(FW_FAULT_LINK_SILENCE | FW_FAULT_BAD_FRAMES | FW_FAULT_WALL_GUARD))
 /* COMMAND.enable: every bridge on */
@@ -94,6 +99,19 @@ typedef struct {
     float overcurrent_ms;
     float interaction_limit; /* N.m: |f_hat| above it for interaction_ms forces the patient */
     float interaction_ms;
+    /* torque drives (FW_DRIVE_TORQUE): D/A counts = dac_zero_counts + clamp(tau, +-tq_max_nm[j])
+     * / tq_nm_per_volt[j] / dac_volts_per_count */
+    float tq_nm_per_volt[FW_NJ]; /* N.m at the joint per volt of torque reference: the whole chain */
+    float tq_max_nm[FW_NJ];      /* N.m: the chain's peak at the joint */
+    float dac_zero_counts;       /* the D/A count of 0 V */
+    float dac_volts_per_count;
+    /* the F/T sensor (FW_FT_SENSOR): SR-6 on the handle's measured force */
+    float ft_zero_counts;        /* the A/D count of 0 V (every channel) */
+    float ft_n_per_count;        /* forces */
+    float ft_nm_per_count;       /* torques */
+    float interaction_limit_n;   /* N: |F| above it for interaction_ms forces the patient */
+    /* the dead-man button (FW_DEADMAN) */
+    float deadman_ms;            /* released this long -> SAFE (debounce) */
 } fw_params_t;
 
 typedef struct {
@@ -145,7 +163,8 @@ typedef struct {
     float omega_f[FW_NJ];
     float alpha;             /* derivative filter coefficient */
     float duty[FW_NJ];
-    uint8_t enable;          /* bit j: joint j's bridge enabled */
+    uint16_t dac[FW_NJ];     /* torque joints: the D/A counts of the torque reference */
+    uint8_t enable;          /* bit j: joint j's bridge enabled (torque joint: its servo-on) */
     float tau[FW_NJ];
     float s[FW_NJ];
     float q_d[FW_NJ];
@@ -158,6 +177,10 @@ typedef struct {
     uint32_t overcurrent_ticks[FW_NJ]; /* SR-2: ticks since the first sample above the limit (0: none) */
     uint32_t overcurrent_quiet[FW_NJ]; /* SR-2: ticks since the last sample above the limit */
     uint32_t interaction_ticks[FW_NJ];
+    uint32_t ft_over_ticks;  /* SR-6 with the F/T sensor: ticks since |F| first exceeded the limit */
+    float ft[6];             /* the F/T sensor's last reading: N (fx fy fz), N.m (tx ty tz) */
+    uint8_t deadman_released;   /* the dead-man button read released (0) since deadman_since */
+    uint32_t deadman_since;
 
     /* counters */
     uint16_t bad_frames;

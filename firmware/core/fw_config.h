@@ -9,6 +9,24 @@
  * (firmware_link/codegen.py; core/gen is the orthosis's, 2 joints) */
 #include "gen/fw_joints.h"
 
+/* The device's drives and extras (docs/protocol.md "Torque drives"), set by the generated header
+ * of a device that has them; these defaults are the orthosis's class: every joint a PWM H-bridge
+ * with a current sensor, no F/T sensor, no dead-man button. */
+#ifndef FW_DRIVE_TORQUE_MASK
+#define FW_DRIVE_TORQUE_MASK 0u
+#endif
+#ifndef FW_FT_SENSOR
+#define FW_FT_SENSOR 0
+#endif
+#ifndef FW_DEADMAN
+#define FW_DEADMAN 0
+#endif
+/* joint j (0-based) has a torque drive: a D/A torque reference and a servo-on line, no current
+ * sensor, no H-bridge DIAG pin */
+#define FW_DRIVE_TORQUE(j) (((FW_DRIVE_TORQUE_MASK >> (unsigned)(j)) & 1u) != 0u)
+/* the D/A card's full scale (12 bits, offset binary) */
+#define FW_DAC_MAX 4095u
+
 #define FW_PROTOCOL_VERSION 2u
 #define FW_VERSION_MAJOR 0u
 #define FW_VERSION_MINOR 1u
