@@ -160,23 +160,40 @@ class FrameDecoderT(ctypes.Structure):
                 ("ctx", ctypes.c_void_p), ("frames", ctypes.c_uint32), ("errors", ctypes.c_uint32)]
 
 
+def frame_decoder_type(max_encoded: int) -> type[ctypes.Structure]:
+    """frame_decoder_t of a core whose FRAME_MAX_ENCODED is ``max_encoded`` (a device whose
+    generated header raises FRAME_MAX_PAYLOAD to 32: 38)."""
+    fields = [(n, ctypes.c_uint8 * max_encoded if n == "buf" else t) for n, t in FrameDecoderT._fields_]
+    return type(f"FrameDecoderT{max_encoded}", (ctypes.Structure,), {"_fields_": fields})
+
+
+def frame_max_encoded(core: Path) -> int:
+    """FRAME_MAX_ENCODED of a core folder (core/frame.h: 1 + payload + 2 + 2 + 1), from its
+    generated header's FRAME_MAX_PAYLOAD (16 when it sets none)."""
+    import re
+
+    m = re.search(r"#define FRAME_MAX_PAYLOAD (\d+)u", (core / "gen" / "fw_joints.h").read_text())
+    return 6 + (int(m.group(1)) if m else 16)
+
+
 class CFrameDecoder:
     """The firmware's stream decoder behind the Python FrameDecoder's interface: ``feed``
     returns the messages in stream order, ``(-1, b"")`` where a bad frame was counted
     (the C decoder hands on every frame whose CRC holds, whatever its id or length)."""
 
-    def __init__(self, lib: ctypes.CDLL) -> None:
+    def __init__(self, lib: ctypes.CDLL, max_encoded: int = FRAME_MAX_ENCODED) -> None:
+        decoder_t = FrameDecoderT if max_encoded == FRAME_MAX_ENCODED else frame_decoder_type(max_encoded)
         lib.frame_decoder_init.restype = None
-        lib.frame_decoder_init.argtypes = [ctypes.POINTER(FrameDecoderT), ON_MESSAGE, ON_ERROR,
+        lib.frame_decoder_init.argtypes = [ctypes.POINTER(decoder_t), ON_MESSAGE, ON_ERROR,
                                            ctypes.c_void_p]
         lib.frame_decoder_feed.restype = None
-        lib.frame_decoder_feed.argtypes = [ctypes.POINTER(FrameDecoderT), ctypes.c_char_p, ctypes.c_size_t]
+        lib.frame_decoder_feed.argtypes = [ctypes.POINTER(decoder_t), ctypes.c_char_p, ctypes.c_size_t]
         self._lib = lib
         self._out: list[tuple[int, bytes]] = []
         # the callbacks must live as long as the decoder
         self._on_message = ON_MESSAGE(self._message)
         self._on_error = ON_ERROR(self._error)
-        self.d = FrameDecoderT()
+        self.d = decoder_t()
         lib.frame_decoder_init(ctypes.byref(self.d), self._on_message, self._on_error, None)
 
     def _message(self, ctx: int | None, msg_id: int, payload: ctypes._Pointer[ctypes.c_uint8],
@@ -270,7 +287,7 @@ class Firmware:
         self._send = SEND(self._on_send)
         self._io = FwIo(None, self._send)  # fw_t keeps a pointer to it
         lib.fw_init(self.mem, ctypes.byref(self._io))
-        self.decoder = CFrameDecoder(lib)
+        self.decoder = CFrameDecoder(lib, frame_max_encoded(core))
         self.now_us = 0
 
     def _on_send(self, ctx: int | None, msg_id: int, payload: ctypes._Pointer[ctypes.c_uint8],
@@ -326,3 +343,14 @@ def struct_sizes() -> dict[str, tuple[int, int]]:
         out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
     c_sizes = dict(line.split() for line in out.splitlines())
     return {t: (ctypes.sizeof(cls), int(c_sizes[t])) for cls, (t, _) in C_TYPES.items()}
+
+
+def build_device(spec: object, variant: str = "host") -> Path:
+    """``make -C firmware <spec.make_args()> VARIANT=variant`` for a
+    firmware_link.devicecat.DeviceSpec: its build folder, build/<variant>-<spec.tag>."""
+    res = subprocess.run(["make", "-C", str(FIRMWARE_DIR), *spec.make_args(),  # type: ignore[attr-defined]
+                          f"VARIANT={variant}", "-s", "-j2"], capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    if spec.plain:  # type: ignore[attr-defined]
+        return FIRMWARE_DIR / "build" / (variant if spec.n_joints == 2 else f"{variant}-nj{spec.n_joints}")  # type: ignore[attr-defined]
+    return FIRMWARE_DIR / "build" / f"{variant}-{spec.tag}"  # type: ignore[attr-defined]
