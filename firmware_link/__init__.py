@@ -4,7 +4,13 @@ Everything that crosses the wire is defined once, in ``catalogue.dbc`` (the orth
 generated with the catalogue of any joint count by ``firmware_link.devicecat``.
 """
 
-from firmware_link.catalogue import Catalogue, MessageCodec, catalogue_for, catalogue_for_joints, load_catalogue
+from firmware_link.catalogue import (
+    Catalogue,
+    MessageCodec,
+    catalogue_for,
+    catalogue_for_joints,
+    load_catalogue,
+)
 from firmware_link.devicecat import DeviceSpec
 from firmware_link.errors import (
     BandwidthError,

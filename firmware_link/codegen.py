@@ -95,7 +95,7 @@ def glue_sources(spec_or_n: SpecLike) -> dict[str, str]:
     entries = joint_param_entries(spec)
     # every kind of the orthosis's table (the core's switch names them all), then the extras' own
     kinds = list(dict.fromkeys([p.kind for item in PARAM_TABLE if isinstance(item[0], JointParam)
-                                for p in item] + [p.kind for p, _ in entries]))  # type: ignore[union-attr]
+                                for p in item if isinstance(p, JointParam)] + [p.kind for p, _ in entries]))
     fb = fault_bits(spec)
     limit = framing_payload_limit(spec)
     frame = ("" if limit == MAX_PAYLOAD else
@@ -112,7 +112,8 @@ def glue_sources(spec_or_n: SpecLike) -> dict[str, str]:
 #define FW_DEADMAN {int(spec.deadman)}
 """
         if spec.deadman:
-            frame += f"/* COMMAND.faults: the dead-man bit */\n#define FW_FAULT_DEADMAN_BIT {fault_names(spec).index('DEADMAN')}u\n"
+            bit = fault_names(spec).index("DEADMAN")
+            frame += f"/* COMMAND.faults: the dead-man bit */\n#define FW_FAULT_DEADMAN_BIT {bit}u\n"
     joints_h = head + f"""#ifndef FW_JOINTS_H
 #define FW_JOINTS_H
 
@@ -172,10 +173,11 @@ void fw_pack_command(struct proto_msgs_command_t *m, const float duty[FW_NJ], ui
             extra_h += ("/* SENSOR: the dead-man button, 1 = pressed */\n"
                         "uint8_t fw_sensor_deadman(const struct proto_msgs_sensor_t *s);\n")
         if spec.torque_joints:
-            extra_h += ("/* COMMAND with torque joints: duty[j] of a pwm joint, dac[j] (D/A counts) of a torque "
-                        "joint */\n"
+            extra_h += ("/* COMMAND with torque joints: duty[j] of a pwm joint, dac[j] (D/A counts) of a "
+                        "torque joint */\n"
                         "void fw_pack_command_dac(struct proto_msgs_command_t *m, const float duty[FW_NJ],\n"
-                        "                         const uint16_t dac[FW_NJ], uint8_t enable, fw_faults_t faults);\n")
+                        "                         const uint16_t dac[FW_NJ], uint8_t enable, "
+                        "fw_faults_t faults);\n")
         glue_h = glue_h.replace("/* SENSOR: the N potentiometer and current counts */",
                                 "/* SENSOR: the N potentiometer and current counts (0 for a torque joint: no "
                                 "current sensor) */")
@@ -253,8 +255,9 @@ void fw_pack_command(struct proto_msgs_command_t *m, const float duty[FW_NJ], ui
                                 lines("    m->duty{j} = FW_ENC_S16(command_duty{j}, duty[{i}]);",
                                       spec.pwm_joints) or "    (void)duty;")
         for j in spec.torque_joints:
-            glue_c = glue_c.replace(f"    m->enable{j} =", f"    m->dac{j} = 2048u; /* joint {j}: 0 V; "
-                                    "its torque reference: fw_pack_command_dac */\n    m->enable{j} =".replace("{j}", str(j)), 1)
+            zero = (f"    m->dac{j} = 2048u; /* joint {j}: 0 V; its torque reference: "
+                    f"fw_pack_command_dac */\n    m->enable{j} =")
+            glue_c = glue_c.replace(f"    m->enable{j} =", zero, 1)
         glue_c += f"""
 void fw_pack_command_dac(struct proto_msgs_command_t *m, const float duty[FW_NJ], const uint16_t dac[FW_NJ],
                          uint8_t enable, fw_faults_t faults)

@@ -1,6 +1,11 @@
-"""The message catalogue generated for a device of N joints of the orthosis's hardware class.
+"""The message catalogue generated for a device: N joints of the orthosis's hardware class, or a
+:class:`DeviceSpec` with torque drives, an F/T sensor and a dead-man button.
 
-    catalogue_dbc(n_joints) -> str
+    catalogue_dbc(n_joints | DeviceSpec) -> str
+
+A DeviceSpec's torque joints, F/T sensor and dead-man change SENSOR, COMMAND, the fault bits and
+the PARAM table as docs/protocol.md "Torque drives, the F/T sensor and the dead-man" says; a
+plain spec (all "pwm", no extras) is the int's catalogue byte for byte. For an int:
 
 Each joint has a potentiometer, a current sensor and a PWM H-bridge with a DC gearmotor
 (docs/protocol.md, "Joint count"). ``catalogue_dbc(2)`` is firmware_link/catalogue.dbc byte
@@ -128,7 +133,7 @@ class DeviceSpec:
         return cls(n_joints, d, ft_sensor, deadman)
 
 
-SpecLike = Union[int, DeviceSpec]
+SpecLike = Union[int, DeviceSpec]  # noqa: UP007 (a runtime alias: Python 3.9's typing)
 
 
 def as_spec(spec_or_n: object) -> DeviceSpec:
@@ -222,12 +227,12 @@ def _has(spec: DeviceSpec, need: str) -> bool:
 
 #: every per-joint parameter of the orthosis's class, in table order
 JOINT_PARAMS: tuple[JointParam, ...] = tuple(
-    p for item in PARAM_TABLE if isinstance(item[0], JointParam) for p in item  # type: ignore[misc]
+    p for item in PARAM_TABLE if isinstance(item[0], JointParam) for p in item
 )
 #: the per-joint parameters of the extras (the torque class's TQ{j}_NM_PER_VOLT, TQ{j}_MAX_NM)
 EXTRA_JOINT_PARAMS: tuple[JointParam, ...] = tuple(
     p for _, items in EXTRA_PARAM_TABLE for item in items if isinstance(item[0], JointParam)
-    for p in item  # type: ignore[misc]
+    for p in item
 )
 
 
@@ -257,7 +262,7 @@ def param_items(spec_or_n: SpecLike) -> list[tuple[str, int] | tuple[JointParam,
 def joint_param_entries(spec_or_n: SpecLike) -> list[tuple[JointParam, int]]:
     """Every (per-joint parameter, joint) the device has, in catalogue order."""
     spec = as_spec(spec_or_n)
-    out = []
+    out: list[tuple[JointParam, int]] = []
     for item in param_items(spec):
         if isinstance(item[0], JointParam):
             for p in item:
@@ -274,8 +279,8 @@ def param_ids(spec_or_n: SpecLike) -> list[tuple[str, int]]:
     for item in param_items(spec):
         if isinstance(item[0], JointParam):
             for j in range(1, spec.n_joints + 1):
-                out.extend((p.name(j), p.id(j)) for p in item  # type: ignore[union-attr]
-                           if p.applies(spec, j))  # type: ignore[union-attr]
+                out.extend((p.name(j), p.id(j)) for p in item
+                           if isinstance(p, JointParam) and p.applies(spec, j))
         else:
             out.append(item)  # type: ignore[arg-type]
     return out
@@ -458,7 +463,7 @@ def _comments(spec: DeviceSpec) -> list[str]:
     n = spec.n_joints
     js = range(1, n + 1)
     joints = {1: "its joint", 2: "both joints"}.get(n, f"all {n} joints")
-    status = "; ".join(f"bit {j - 1}: " + ("reserved (0), joint {j}'s torque drive".format(j=j)
+    status = "; ".join(f"bit {j - 1}: " + (f"reserved (0), joint {j}'s torque drive"
                                            if spec.is_torque(j) else f"H-bridge {j} DIAG asserted")
                        for j in js)
     lines = [
@@ -511,8 +516,8 @@ def _attributes(spec: DeviceSpec) -> list[str]:
 
     lines = ['BA_DEF_ SG_ "TickField" STRING ;', 'BA_DEF_ SG_ "TickDefault" FLOAT -1000000 1000000;',
              'BA_DEF_DEF_ "TickField" "";', 'BA_DEF_DEF_ "TickDefault" 0;', tf(65, "state", "fw_state")]
-    lines += [tf(65, f"dac{j}", f"dac[{j - 1}]") if spec.is_torque(j) else tf(65, f"duty{j}", f"duty[{j - 1}]")
-              for j in js]
+    lines += [tf(65, f"dac{j}", f"dac[{j - 1}]") if spec.is_torque(j)
+              else tf(65, f"duty{j}", f"duty[{j - 1}]") for j in js]
     lines += [tf(65, f"enable{j}", f"enable[{j - 1}]") for j in js]
     lines.append(tf(65, "faults", "fw_faults"))
     lines += [tf(80, f"q_d{j}", f"q_d[{j - 1}]") for j in js]

@@ -163,7 +163,7 @@ class FrameDecoderT(ctypes.Structure):
 def frame_decoder_type(max_encoded: int) -> type[ctypes.Structure]:
     """frame_decoder_t of a core whose FRAME_MAX_ENCODED is ``max_encoded`` (a device whose
     generated header raises FRAME_MAX_PAYLOAD to 32: 38)."""
-    fields = [(n, ctypes.c_uint8 * max_encoded if n == "buf" else t) for n, t in FrameDecoderT._fields_]
+    fields = [(f[0], ctypes.c_uint8 * max_encoded if f[0] == "buf" else f[1]) for f in FrameDecoderT._fields_]
     return type(f"FrameDecoderT{max_encoded}", (ctypes.Structure,), {"_fields_": fields})
 
 

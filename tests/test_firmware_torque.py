@@ -25,6 +25,7 @@ from firmware_link.devicecat import (
 from firmware_link.errors import LinkError
 from firmware_link.framing import encode_frame
 from tests.fwcore import FIRMWARE_DIR, Firmware, build_device, nj_core
+from tests.protocol_doc import accepts, extra_param_table, probes
 
 #: the exoskeleton's spec (virtual_device/profiles/upper_limb_exoskeleton.toml: shoulder and elbow
 #: AC servos in torque mode, the wrist's BLDC drivers with an analog torque reference)
@@ -53,7 +54,7 @@ def test_the_exoskeletons_messages_follow_the_contract() -> None:
                                                  + [f"enable{j}" for j in range(1, 8)] + ["faults"])
     dac = command.get_signal_by_name("dac3")
     assert (dac.length, dac.is_signed, dac.scale) == (12, False, 1)
-    assert command.get_signal_by_name("dac3").dbc.attributes["TickField"].value == "dac[2]"  # type: ignore[union-attr]
+    assert command.get_signal_by_name("dac3").dbc.attributes["TickField"].value == "dac[2]"
     assert fault_names(EXO)[-1] == "DEADMAN" and fault_names(EXO)[:-1] == fault_names(7)
     # SENSOR 22 bytes, COMMAND 17, TELEM_CTRL 28: the framing's 32-byte limit holds them, as it
     # does for 7 joints of the orthosis's class (nothing raised)
@@ -91,13 +92,14 @@ def test_param_ids_of_the_extras_never_collide_and_keep_todays() -> None:
     assert not any(re.match(r"CUR\d", k) for k in ids)  # a torque drive has no current sensor
 
 
-@pytest.mark.parametrize("bad, match", [
-    (dict(n_joints=2, drives=("pwm",)), r"drives: 1 given for 2 joints"),
-    (dict(n_joints=2, drives=("pwm", "servo")), r"drives\[1\]: 'servo' \(joint 2\) is no drive class"),
-    (dict(n_joints=9), r"n_joints: 9 > 8"),
-    (dict(n_joints=1, ft_sensor=1), r"ft_sensor: 1 is not a bool"),
+@pytest.mark.parametrize(("bad", "match"), [
+    ({"n_joints": 2, "drives": ("pwm",)}, r"drives: 1 given for 2 joints"),
+    ({"n_joints": 2, "drives": ("pwm", "servo")}, r"drives\[1\]: 'servo' \(joint 2\) is no drive class"),
+    ({"n_joints": 9}, r"n_joints: 9 > 8"),
+    ({"n_joints": 1, "ft_sensor": 1}, r"ft_sensor: 1 is not a bool"),
 ])
-def test_a_spec_the_catalogue_cannot_carry_is_refused_naming_the_field(bad: dict, match: str) -> None:
+def test_a_spec_the_catalogue_cannot_carry_is_refused_naming_the_field(bad: dict[str, object],
+                                                                     match: str) -> None:
     with pytest.raises(ValueError, match=match):
         DeviceSpec(**bad)
 
@@ -170,7 +172,8 @@ class Core:
         codec = self.cat["SENSOR"]
         self.fw.sent.clear()
         self.fw.feed(encode_frame(codec.frame_id, codec.encode(*values)))
-        (cmd,) = [self.cat.decode_physical(i, p) for i, p in self.fw.sent if self.cat.by_id[i].name == "COMMAND"]
+        (cmd,) = [self.cat.decode_physical(i, p) for i, p in self.fw.sent
+                  if self.cat.by_id[i].name == "COMMAND"]
         return cmd
 
 
@@ -187,7 +190,7 @@ DEG_PER_COUNT = 300.0 / 4096  # POT{j}_DEG_PER_COUNT's default
 
 def dac_expected(tau: float, tq_max: float = 50.0) -> int:
     tau = max(-tq_max, min(tq_max, tau))
-    return int(math.floor(MID + tau / TQ_NM_PER_VOLT / VOLTS_PER_COUNT + 0.5))
+    return math.floor(MID + tau / TQ_NM_PER_VOLT / VOLTS_PER_COUNT + 0.5)
 
 
 @pytest.fixture(scope="module")
@@ -267,7 +270,7 @@ def _ft(fx: float = 0.0, fy: float = 0.0, fz: float = 0.0, tx: float = 0.0) -> l
 
 
 @pytest.mark.firmware
-@pytest.mark.parametrize("ft, trips", [
+@pytest.mark.parametrize(("ft", "trips"), [
     (_ft(fx=25.0), True),                        # 25 N against INTERACTION_LIMIT_N 20
     (_ft(fx=12.0, fy=-12.0, fz=12.0), True),     # no axis over 20 N, the norm 20.8 N is
     (_ft(fx=19.0), False),                       # just below: no reaction
@@ -319,38 +322,38 @@ def test_joint_7s_open_pot_makes_it_safe(exo_build: None) -> None:
     assert [cmd[f"enable{j}"] for j in range(1, 8)] == [0] * 7
 
 
-#: each new PARAM's documented range (docs/protocol.md "Torque drives"): probes inside and out
-EXTRA_RANGES = {
-    "TQ4_NM_PER_VOLT": (1e-3, [0.0, -1.0]), "TQ7_MAX_NM": (1e-3, [0.0, -0.5]),
-    "DAC_ZERO_COUNTS": (4095.0, [-1.0, 4095.5]), "DAC_VOLTS_PER_COUNT": (1e-4, [0.0, -1e-3]),
-    "FT_ZERO_COUNTS": (0.0, [-0.5, 4096.0]), "FT_N_PER_COUNT": (0.1, [0.0]), "FT_NM_PER_COUNT": (0.1, [0.0]),
-    "INTERACTION_LIMIT_N": (1.0, [0.0, -5.0]), "DEADMAN_MS": (1000.0, [-1.0, 1000.5]),
-}
-
-
 @pytest.mark.firmware
-def test_the_new_parameters_are_range_checked_and_a_refusal_names_them(exo_build: None) -> None:
+def test_the_firmware_accepts_exactly_the_documented_ranges_of_the_new_parameters(exo_build: None) -> None:
+    """docs/protocol.md's table of the torque class and the extras, probed at each range's edges
+    (tests/protocol_doc.py), against the exoskeleton's firmware; a refusal names the id."""
     core = Core(EXO)
     ids = core.cat.choices("PARAM", "param_id")
-    wrong = []
-    config = {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50, "bad_frame_limit": 10,
+    config: dict[str, float] = {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50,
+                               "bad_frame_limit": 10,
               "n_waypoints": 0, "n_params": 1, "start": 0, "telemetry_level": 0}
 
-    def configure(name: str, value: float) -> dict[str, float]:
+    def configure(pid: int, value: float) -> dict[str, float]:
         core.send("HELLO", {"protocol_version": 2, "tick_rate_hz": 1000, "pacing": 0})
         codec = core.cat["PARAM"]  # raw: NaN and inf too, which cantools refuses to encode
-        core.fw.feed(encode_frame(codec.frame_id, codec.encode(ids[name], value)))
+        core.fw.feed(encode_frame(codec.frame_id, codec.encode(pid, value)))
         ((_, ack),) = core.send("CONFIG", config)
         return ack
 
-    for name, (good, bads) in EXTRA_RANGES.items():
-        ack = configure(name, good)
-        if ack["result"] != 0:
-            wrong.append(f"{name} = {good} refused")
-        for bad in bads + [math.nan, math.inf]:
-            ack = configure(name, bad)
-            if ack["result"] != BAD_PARAM_VALUE or ack["bad_param_id"] != ids[name]:
-                wrong.append(f"{name} = {bad}: result {ack['result']}, bad_param_id {ack['bad_param_id']}")
+    table = extra_param_table()
+    assert len(table) == 11
+    wrong = []
+    for p in table.values():
+        assert ids[p.name] == p.id, p.name
+        for v in probes(p.range):
+            ack = configure(p.id, v)
+            refused = ack["result"] == BAD_PARAM_VALUE and ack["bad_param_id"] == p.id
+            if refused == accepts(p.range, v) or (not refused and ack["result"] != 0):
+                wrong.append(f"{p.name} = {v}: documented {p.range}, CONFIG_ACK result {ack['result']}")
+    # joint j >= 3's TQ parameters are joint 1's (TQ7_MAX_NM = 132 + 6 * 256)
+    for v, ok in ((1e-3, True), (0.0, False), (-1.0, False)):
+        ack = configure(ids["TQ7_MAX_NM"], v)
+        if (ack["result"] == 0) != ok:
+            wrong.append(f"TQ7_MAX_NM = {v}: CONFIG_ACK result {ack['result']}")
     assert not wrong, "\n".join(wrong)
 
 

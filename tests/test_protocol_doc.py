@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 
 from firmware_link import load_catalogue
-from firmware_link.devicecat import JOINT_PARAMS
+from firmware_link.devicecat import EXTRA_JOINT_PARAMS, JOINT_PARAMS, DeviceSpec, param_ids
 from firmware_link.links import PtyLink
 from rig.conform.session import Session
 from rig.processes import FirmwareProcess
-from tests.protocol_doc import accepts, param_table, probes
+from tests.protocol_doc import accepts, extra_param_table, param_table, probes
 
 BAD_PARAM_VALUE = 5
 
@@ -23,6 +23,18 @@ def test_the_table_lists_every_catalogue_parameter_once() -> None:
     ids = load_catalogue().choices("PARAM", "param_id")
     assert {n: p.id for n, p in table.items()} == ids
     for p in table.values():
+        assert accepts(p.range, p.default), f"{p.name}: the default {p.default} is outside {p.range}"
+
+
+def test_the_torque_table_lists_every_extra_parameter_once() -> None:
+    """The torque class's and the extras' table: exactly the PARAMs a device of two torque joints
+    with the F/T sensor and the dead-man has beyond the orthosis's (less CUR1/CUR2: it has no
+    current sensor)."""
+    spec = DeviceSpec(2, ("torque", "torque"), ft_sensor=True, deadman=True)
+    today = load_catalogue().choices("PARAM", "param_id")
+    extra = {n: i for n, i in param_ids(spec) if n not in today}
+    assert {n: p.id for n, p in extra_param_table().items()} == extra
+    for p in extra_param_table().values():
         assert accepts(p.range, p.default), f"{p.name}: the default {p.default} is outside {p.range}"
 
 
@@ -85,15 +97,17 @@ def firmware_defaults() -> dict[str, float]:
         out[name.upper()] = values[f"{lhs}[0]"]
     # the per-joint parameters: the generated id table's kind, each joint of the orthosis
     kinds = dict(re.findall(r"case FW_JP_(\w+): p->([\w.]+\[j\][\w.]*) =", src))
-    for jp in JOINT_PARAMS:
+    for jp in JOINT_PARAMS + EXTRA_JOINT_PARAMS:
         for j in (1, 2):
             out[jp.name(j)] = values[kinds[jp.kind].replace("[j]", f"[{j - 1}]")]
     return out
 
 
 def test_the_documented_defaults_are_the_firmwares() -> None:
+    """Both tables: the orthosis's, and the torque class's and extras' (set_param's cases of a
+    device that has them are in fw.c too)."""
     fw = firmware_defaults()
-    table = param_table()
+    table = {**param_table(), **extra_param_table()}
     assert set(fw) == set(table)
     wrong = [f"{n}: docs {p.default:g}, firmware {fw[n]:g}" for n, p in table.items()
              if not math.isclose(p.default, fw[n], rel_tol=1e-5, abs_tol=1e-12)]
