@@ -282,7 +282,7 @@ def param_ids(spec_or_n: SpecLike) -> list[tuple[str, int]]:
                 out.extend((p.name(j), p.id(j)) for p in item
                            if isinstance(p, JointParam) and p.applies(spec, j))
         else:
-            out.append(item)  # type: ignore[arg-type]
+            out.append(item)
     return out
 
 
