@@ -587,7 +587,9 @@ class DirectionalKf:
     consider variance on tau_ext (Schmidt's consider filter; Simon 2006, Optimal State
     Estimation, Sec. 7.4): it grows as tau_ext's own random walk, q_tau per second, capped
     by the variance of a uniform torque over the range, and passes into P when the joint
-    moves again (its error becomes the filter's). The white input noise is the current
+    moves again (its error becomes the filter's). At that breakaway omega's variance gains
+    (h / dt_step)^2, a count h over the last step's interval: the joint broke away before the
+    pot showed two counts, while the stuck filter held omega = 0. The white input noise is the current
     sensor's through the regime's gain (1, 1/(eta eta_back), 0 stuck) plus ``q_model``.
     """
 
@@ -631,6 +633,7 @@ class DirectionalKf:
         self.moves = np.zeros(s, dtype=int)
         self.anchor = self.play_out.copy()
         self.interval = np.full(s, drive.still_time)
+        self.gap = np.full(s, drive.still_time)
 
     def predict(self, u: np.ndarray) -> None:
         a, c, d = self.a, self.c, self.d
@@ -688,6 +691,7 @@ class DirectionalKf:
         # the step interval, averaged over the last few steps (the noise jitters each one)
         self.interval = np.where(stepped, 0.5 * self.interval + 0.5 * np.minimum(self.still, dr.still_time),
                                  self.interval)
+        self.gap = np.where(stepped, self.still + self.dt, self.gap)  # s: the last step's interval
         self.still = np.where(stepped, 0.0, self.still + self.dt)
         # sliding: two counts of travel in one direction (one count alone is the quantiser
         # toggling under a sub-count motion, e.g. a tremor), the last one no longer ago than
@@ -712,7 +716,12 @@ class DirectionalKf:
         margin = 2.0 * dr.kt_out * dr.sigma_i * self.lp_gain / (dr.eta * dr.eta_back)
         held = np.clip(self.hold, lo - margin, hi + margin)
         # the joint moves again: the stuck gear's uncertainty becomes the filter's
-        self.p22 = np.where(moving & (self.regime == STUCK), self.p22 + self.consider, self.p22)
+        breakaway = moving & (self.regime == STUCK)
+        self.p22 = np.where(breakaway, self.p22 + self.consider, self.p22)
+        # and the joint broke away before the pot showed two counts: while stuck the filter held
+        # omega = 0, but it moves at about a count over the last step's interval
+        w = h / self.gap
+        self.p11 = np.where(breakaway, self.p11 + w * w, self.p11)
         self.consider = np.where(moving, 0.0,
                                  np.minimum(self.consider + self.q_stuck * self.dt, (hi - lo) ** 2 / 12.0))
         self.hold = np.where(moving, moved, held)

@@ -421,3 +421,40 @@ def test_a_mode_that_leaves_within_a_tick_is_named() -> None:
     z = np.zeros((10, 1))
     with pytest.raises(ValueError, match="sojourn"):
         run_directional([kp], dr, z, z, z, z, modes=(Mode(1e-3, 10.0), Mode(0.2, 1e-4)))
+
+
+def _release(dr, kp, n: int = 3000, k0: int = 1500):  # type: ignore[no-untyped-def]
+    """A joint held by its stuck gear against a patient's -0.11 N.m while the controller's
+    integral has wound the motor up to 0.3 A; at k0 the patient lets go. The motor then drives
+    the joint for 30 ms before the current falls to zero, and the joint coasts to a stop on its
+    Coulomb friction (the force step's release, docs/estimator.md)."""
+    theta, cur, truth = np.zeros(n), np.zeros(n), np.zeros(n)
+    th = om = 0.0
+    for k in range(n):
+        cur[k] = 0.3 if k < k0 + 30 else 0.0
+        truth[k] = -0.11 if k < k0 else 0.0
+        if k >= k0:
+            tin = dr.kt_out * cur[k]
+            d = tin - dr.coulomb * (np.sign(om) if om else 1.0)
+            om_new = om + d / kp.m * kp.dt
+            om_new = 0.0 if om and np.sign(om_new) != np.sign(om) else om_new
+            th += 0.5 * (om + om_new) * kp.dt
+            om = om_new
+        theta[k] = th
+    return theta, cur, truth, k0
+
+
+def test_the_release_of_a_held_push_does_not_overshoot() -> None:
+    """When the patient lets go the joint breaks away a few ticks before the potentiometer
+    shows two counts of travel, and the filter, which held omega = 0 with the gear stuck, meets
+    the joint already moving. Its speed is then uncertain by about a count over the last step's
+    interval; without that in P the whole innovation went into tau_ext, through the fast mode,
+    and the estimate overshot to three times the released torque (314 mN.m for 110)."""
+    from rig.estimator import IMM_MODES
+
+    dr, kp = _offline()
+    theta, cur, truth, k0 = _release(dr, kp)
+    assert np.degrees(theta[-1]) > 2.0  # the joint moved: tens of counts
+    run = _run_modes(dr, kp, theta, cur, IMM_MODES)
+    err = run.tau[k0:, 0] - truth[k0:]
+    assert np.abs(err).max() < 1.2 * 0.11
