@@ -719,9 +719,11 @@ class DirectionalKf:
         breakaway = moving & (self.regime == STUCK)
         self.p22 = np.where(breakaway, self.p22 + self.consider, self.p22)
         # and the joint broke away before the pot showed two counts: while stuck the filter held
-        # omega = 0, but it moves at about a count over the last step's interval
-        w = h / self.gap
-        self.p11 = np.where(breakaway, self.p11 + w * w, self.p11)
+        # omega = 0, but it moves at about a count over the last step's interval (not in the
+        # filter before the IMM, walk_while_stuck, which the document keeps as it was)
+        if not self.walk_while_stuck:
+            w = h / self.gap
+            self.p11 = np.where(breakaway, self.p11 + w * w, self.p11)
         self.consider = np.where(moving, 0.0,
                                  np.minimum(self.consider + self.q_stuck * self.dt, (hi - lo) ** 2 / 12.0))
         self.hold = np.where(moving, moved, held)

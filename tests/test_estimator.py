@@ -91,7 +91,7 @@ def test_smoother_carries_the_input_and_filterpy_s_does_not() -> None:
 def test_validation_regression_and_cli(asan_firmware: Path, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
     """Seeded regression: on the gradual push with the device running, the offline KF's RMSE
-    stays under 12 mN.m (9.0 measured by `rig validate-estimator`, 5 % of the peak; the
+    stays under 12 mN.m (7.1 measured by `rig validate-estimator`, 4 % of the peak; the
     firmware's filter on its nominal input: 33.7, 19 %), and beats the firmware's filter and
     both baselines; the command's exit code says whether every goal is met."""
     code = main(["validate-estimator", "--case", "push_gradual", "--seeds", "3", "--json",
@@ -109,7 +109,11 @@ def test_validation_regression_and_cli(asan_firmware: Path, tmp_path: Path,
     assert rows["kf"]["rmse_nm"] < 0.5 * rows["kf_firmware"]["rmse_nm"]
     assert rows["kf"]["rmse_nm"] < rows["omega_map"]["rmse_nm"]
     assert rows["kf"]["rmse_nm"] < rows["momentum"]["rmse_nm"]
-    assert rows["smoothed"]["rmse_nm"] < rows["kf"]["rmse_nm"]
+    # the RTS smoother beats the filter it runs back over (the single random walk, the filter
+    # before the IMM); the IMM's own estimate is another filter, and on this case now the better
+    single = json.loads((tmp_path / "estimator.json").read_text())["single_random_walk"]
+    assert single[0]["name"] == "push_gradual"
+    assert rows["smoothed"]["rmse_nm"] < single[0]["rmse_nm"]
     # bounds from the chi^2 distribution for this run's effective sample size, at most M * K
     # (M = 3 seeds, K ticks); the NEES of a stuck gear is correlated for seconds, so far fewer
     k = rows["kf"]["steps"]
