@@ -420,6 +420,17 @@ def resolve_profile(p: Path | str, v: str) -> Profile:
     return prof
 
 
+def profile_option(profile: str | Path) -> Profile:
+    """``--profile PATH``: loaded, runnable and checked, or one line naming the option."""
+    try:
+        prof = load_profile(Path(profile))
+    except ProfileError as err:
+        raise ScenarioError(f"--profile: {err}") from None
+    check_runnable("--profile", prof)
+    check_profile("--profile", prof)
+    return prof
+
+
 def check_runnable(where: str, prof: Profile) -> None:
     """A profile the loop can run, or one line saying it is a model only (``device.status``)."""
     try:
@@ -495,15 +506,7 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
     duration = s.number("duration", _REQUIRED, *DURATION)
     seed = s.integer("seed", 0, *SEED)
     profile_name = s.string("profile", "cervical_orthosis")
-    if profile is None:
-        prof = resolve_profile(p, profile_name)
-    else:
-        try:
-            prof = load_profile(Path(profile))
-        except ProfileError as err:
-            raise ScenarioError(f"--profile: {err}") from None
-        check_runnable("--profile", prof)
-        check_profile("--profile", prof)
+    prof = resolve_profile(p, profile_name) if profile is None else profile_option(profile)
     rate = s.integer("tick_rate_hz", 1000, 1, 10000)
     current_sensor = s.string("current_sensor", "phidgets", ("phidgets", "vnh5019"))
     s.done()
@@ -774,12 +777,7 @@ def apply_overrides(sc: Scenario, *, seed: int | None = None, duration: float | 
         check_ticks("--duration", float(duration), sc.tick_rate_hz)
         sc.duration = float(duration)
     if profile is not None:
-        try:
-            prof = load_profile(Path(profile))
-        except ProfileError as err:
-            raise ScenarioError(f"--profile: {err}") from None
-        check_runnable("--profile", prof)
-        check_profile("--profile", prof)
+        prof = profile_option(profile)
         check_angles("--profile", prof, sc.initial_q_deg, sc.waypoints)
         lims = sim_limits(prof, sc.tick_rate_hz)
         for i, fx in enumerate(sc.fixtures):
