@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from virtual_device.noise import NoiseSource
 from virtual_device.profile import Profile, ProfileError
+from virtual_device.sensors import wiper
 
 #: the Nano25's six analog channels, in the SENSOR message's order
 FT_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
@@ -331,9 +332,7 @@ class AnglePot:
 
     def voltage(self, angle_rad: float) -> float:
         p = self.params
-        x = (math.degrees(angle_rad) + self.offset_deg + p.centre) / p.travel
-        x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
-        return p.excitation * (x + 4.0 * p.linearity * x * (1.0 - x))
+        return p.excitation * wiper(angle_rad, self.offset_deg, p.centre, p.travel, p.linearity)
 
     def counts(self, angle_rad: float) -> int:
         return self._adc.counts(self.voltage(angle_rad) + self._noise())

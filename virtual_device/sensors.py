@@ -48,6 +48,15 @@ class PotParams:
         )
 
 
+def wiper(angle_rad: float, offset_deg: float, centre: float, travel: float, bow: float) -> float:
+    """A single-turn pot's wiper as a fraction of its excitation: x = (deg + offset + centre) /
+    travel, clamped to [0, 1] (the wiper stops), with a bow-shaped nonlinearity x + 4 nl x (1 - x),
+    zero at both ends and nl of full scale at mid travel."""
+    x = (math.degrees(angle_rad) + offset_deg + centre) / travel
+    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+    return x + 4.0 * bow * x * (1.0 - x)
+
+
 class Potentiometer:
     """Joint angle (rad) -> wiper voltage -> counts.
 
@@ -66,9 +75,7 @@ class Potentiometer:
 
     def voltage(self, angle_rad: float) -> float:
         p = self.params
-        x = (math.degrees(angle_rad) + self.offset_deg + p.centre) / p.travel
-        x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
-        return self._adc.vref * (x + 4.0 * p.nonlinearity * x * (1.0 - x))
+        return self._adc.vref * wiper(angle_rad, self.offset_deg, p.centre, p.travel, p.nonlinearity)
 
     def counts(self, angle_rad: float) -> int:
         return self._adc.counts(self.voltage(angle_rad) + self._noise())
