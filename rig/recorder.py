@@ -19,6 +19,7 @@ and reads back up to its last complete chunk.
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import importlib
 import io
@@ -28,13 +29,17 @@ import re
 import signal
 import struct
 import threading
+import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from itertools import chain
 from types import FrameType
 from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader
 from mcap.records import MessageIndex, Statistics
 from mcap.writer import CompressionType, Writer
@@ -220,9 +225,8 @@ _SIGNALS = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
 _MESSAGE_OVERHEAD = 31
 #: a chunk size the MCAP writer never reaches: the recorder closes each chunk itself
 _NEVER = 1 << 62
-#: ticks held before they go to the writer together: the signal handlers' swap (about 35 us) is
-#: paid once for them, and no tick's call takes long (32 messages are about 0.15 ms to add; a
-#: whole chunk's, 1 ms)
+#: ticks handed over to the chunk together (the rule the chunks' bytes follow: a chunk is written
+#: at the first hand-over that completes it), and how often the writer thread is woken
 _HAND_OVER_TICKS = 32
 
 
@@ -330,17 +334,47 @@ class _LogFile:
             os.close(self.fd)
 
 
-class Recorder:
-    """Streams ticks to an MCAP file.
+class _TickIndex(MessageIndex):
+    """The chunk's message index of the tick channel: the bytes ``MessageIndex.write`` writes,
+    its entries packed in one call instead of two ``write8`` calls an entry (on the writer
+    thread, whose Python work holds the GIL the paced thread waits for)."""
 
-    A tick is packed and held (no system call, nothing of the MCAP writer's state touched);
-    every 32 ticks the held ones go to the writer, and once a chunk is full (``chunk_size``
-    bytes of messages: 64 KiB is about 170 ticks) it is written, with Ctrl-C, SIGTERM and
-    SIGHUP held back (a signal inside the writer left its state half done, and the log
-    unreadable). An event or ``close`` hands the held ticks over first, so the file's order is
-    the calls' order. ``chunk_size`` bounds what a crash of the rig itself can lose (a chunk of
-    ticks, and up to 31 held); on every other path (firmware crash, Ctrl-C, exceptions)
-    ``close`` writes the rest.
+    def write(self, stream: Any) -> None:
+        recs = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(recs) * 16)
+        stream._buffer.write(struct.pack(f"<{2 * len(recs)}Q", *chain.from_iterable(recs)))
+        stream.finish_record()
+
+
+#: chunks' worth of ticks the ring holds: the paced thread waits for the writer only when it is
+#: this far behind (8 chunks of the orthosis's ticks: about 1.4 s at 1 kHz)
+_RING_CHUNKS = 8
+#: the offset of a tick record's log time in the record (after opcode, length, channel, sequence)
+_LOG_TIME_AT = 15
+
+
+class Recorder:
+    """Streams ticks to an MCAP file, the writing off the caller's thread.
+
+    A tick is packed, with its MCAP record head, into a preallocated ring (``struct.pack_into``:
+    nothing allocated, no system call, nothing of the MCAP writer's state touched); a writer
+    thread takes the ticks from the ring, adds them to the open chunk, and compresses (LZ4, which
+    releases the GIL) and writes the chunk once it is full (``chunk_size`` bytes of messages:
+    64 KiB is about 170 ticks). Only the writer thread changes the MCAP writer's state after the
+    header (the constructor writes that, with Ctrl-C, SIGTERM and SIGHUP held back), so a signal,
+    whose Python handler runs in the main thread only, never lands inside the writer.
+
+    The chunks are those the writing on the caller's thread made, whatever the threads' timing:
+    the ticks are handed over 32 at a time (an event hands over the ticks before it first), and a
+    chunk is written at the first hand-over that completes it -- the writer thread replays that
+    rule from the tick count and the events' places, so a lockstep log is byte for byte the same.
+
+    A write error (full disk) ends the writing; the next ``tick``, ``event`` or ``close`` raises
+    it, once, as :class:`LogWriteError`. ``chunk_size`` bounds what a crash of the rig itself can
+    lose (the ticks not yet in a written chunk); on every other path (firmware crash, Ctrl-C,
+    exceptions) ``close`` writes the rest.
     """
 
     def __init__(self, path: Path, meta: dict[str, Any], chunk_size: int = 64 * 1024, *,
@@ -360,6 +394,8 @@ class Recorder:
         self._size = tick_struct.size
         #: the write error that ended the log (nothing more is written after it)
         self.failed: LogWriteError | None = None
+        self._reported = False  # the failure was raised to the caller
+        self._crash: BaseException | None = None  # an unexpected error of the writer thread
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._f = _LogFile(path)
@@ -368,18 +404,40 @@ class Recorder:
         stream: BinaryIO = self._f  # type: ignore[assignment]
         w = Writer(stream, chunk_size=_NEVER, compression=CompressionType.LZ4)
         self._w = w
-        self._pack = tick_struct.pack
         self._add = w.add_message
         #: the open chunk and the statistics the tick messages are added to directly, or None
+        #: (then the writer thread calls add_message a tick)
         self._direct = _chunk_parts(w)
-        #: a tick packed with its MCAP record head (the record as Message.write writes it)
-        self._pack_record = struct.Struct(_MESSAGE_HEAD + tick_struct.format.lstrip("<")).pack
-        #: ticks packed, not yet handed to the writer: (log time, data)
-        self._held: list[tuple[int, bytes]] = []
-        self._written = 0  # ticks handed to the writer
-        self._in_chunk = 0  # of those, in the chunk not yet written
+        #: a tick's MCAP record (head and data), as Message.write writes it, packed into the ring
+        self._record = rec_struct = struct.Struct(_MESSAGE_HEAD + tick_struct.format.lstrip("<"))
+        self._rsize = rsize = rec_struct.size
+        self._pack_into = rec_struct.pack_into
         self._chunk_ticks = max(1, chunk_size // (tick_struct.size + _MESSAGE_OVERHEAD))
         self._slice = min(_HAND_OVER_TICKS, self._chunk_ticks)
+        #: the ring of tick records: slot k % cap holds tick k until the writer has taken it
+        self._cap = cap = _RING_CHUNKS * (self._chunk_ticks + self._slice)
+        self._ring = bytearray(cap * rsize)
+        self._times = np.ndarray((cap,), dtype=np.dtype({"names": ["t"], "formats": ["<u8"],
+                                                         "offsets": [_LOG_TIME_AT], "itemsize": rsize}),
+                                 buffer=self._ring)["t"]
+        self._n = 0  # ticks recorded (the one store that commits a tick)
+        self._events: deque[tuple[int, int, bytes]] = deque()  # (ticks before it, log time, data)
+        self._wake_every = self._slice
+        self._next_wake = self._wake_every
+        # the writer thread's own state: the hand-over rule replayed
+        self._consumed = 0  # ticks taken from the ring (their slots are free)
+        self._mark = 0      # ticks up to the last hand-over
+        self._in_chunk = 0  # ticks handed over into the chunk not yet written
+        #: chunks the writer thread has written (the real-time loop marks the ticks it wrote in)
+        self.chunks_written = 0
+        #: True while the writer thread works (it holds the GIL for its Python parts)
+        self.writer_busy = False
+        self._closing = False
+        self._finished = False
+        self._wake = _thread.allocate_lock()
+        self._wake.acquire()  # locked: nothing to do; released: work (the caller only releases)
+        self._done = _thread.allocate_lock()
+        self._done.acquire()  # released by the writer thread when it has closed the file
         try:
             with _signals_held():
                 w.start(profile="", library="orthosis-hil rig")
@@ -388,15 +446,18 @@ class Recorder:
                 jid = w.register_schema(name="json", encoding="jsonschema", data=b"{}")
                 self._meta_ch = w.register_channel(topic="/meta", message_encoding="json", schema_id=jid)
                 self._event_ch = w.register_channel(topic="/event", message_encoding="json", schema_id=jid)
-                self._json(self._meta_ch, 0, meta)
+                self._json(self._meta_ch, 0, json.dumps(meta, sort_keys=True).encode())
         except OSError as err:
             self._f.close()
             raise self._failure(err) from None
+        self._head = (_OP_MESSAGE, self._size + 22, self._tick_ch)
+        self._thread = threading.Thread(target=self._run, name=f"log writer {path.name}", daemon=True)
+        self._thread.start()
 
     @property
     def ticks(self) -> int:
-        """Ticks recorded (a tick is recorded once ``tick`` has held it)."""
-        return self._written + len(self._held)
+        """Ticks recorded (a tick is recorded once ``tick`` has put it in the ring)."""
+        return self._n
 
     def _failure(self, err: OSError) -> LogWriteError:
         why = err.strerror or str(err)
@@ -404,40 +465,142 @@ class Recorder:
                                     "complete chunk")
         return self.failed
 
-    def _json(self, channel: int, t_ns: int, obj: dict[str, Any]) -> None:
-        data = json.dumps(obj, sort_keys=True).encode()
-        try:
-            self._add(channel_id=channel, log_time=t_ns, publish_time=t_ns, data=data)
-        except OSError as err:
-            raise self._failure(err) from None
+    def _json(self, channel: int, t_ns: int, data: bytes) -> None:
+        self._add(channel_id=channel, log_time=t_ns, publish_time=t_ns, data=data)
 
-    def _hand_over(self) -> None:
-        """The held ticks to the writer (signals held by the caller)."""
-        if self._direct is not None:
-            self._hand_over_direct()
+    # -- the caller's side ---------------------------------------------------------------------
+
+    def tick(self, t_ns: int, values: tuple[Any, ...]) -> None:
+        """One tick: ``values`` flat in the layout's field order. Raises LogWriteError once the
+        writer thread could not write."""
+        n = self._n
+        op, length, ch = self._head
+        # the MCAP record whole: its sequence is the tick's number
+        self._pack_into(self._ring, (n % self._cap) * self._rsize, op, length, ch, n, t_ns, t_ns, *values)
+        self._n = n = n + 1
+        if n >= self._next_wake:
+            self._next_wake = n + self._wake_every
+            self._kick()
+
+    def _raise_failure(self) -> None:
+        if self._crash is not None:
+            crash, self._crash = self._crash, None
+            raise crash
+        if self.failed is not None and not self._reported:
+            self._reported = True
+            raise self.failed
+
+    def _kick(self) -> None:
+        """Wake the writer thread; wait for it when the ring has no room for the next ticks."""
+        self._raise_failure()
+        room = self._cap - 2 * self._wake_every
+        while self._n - self._consumed > room and not self._finished:
+            self._release()
+            time.sleep(0.0005)
+        self._raise_failure()
+        self._release()
+
+    def _release(self) -> None:
+        if self._wake.locked():  # only this side releases, only the writer acquires
+            with contextlib.suppress(RuntimeError):
+                self._wake.release()
+
+    def event(self, t_ns: int, kind: str, **fields: Any) -> None:
+        """A run event, after the ticks recorded so far. Raises LogWriteError once the writer
+        thread could not write; after that, writes nothing."""
+        if self.failed is not None or self._finished:
+            self._raise_failure()
             return
-        add, ch, held, n = self._add, self._tick_ch, self._held, 0
+        data = json.dumps({"event": kind, **fields}, sort_keys=True).encode()
+        self._events.append((self._n, t_ns, data))
+        self._kick()
+
+    def close(self) -> None:
+        """Finish the file (the ticks not yet written, its summary and footer), waiting for the
+        writer thread; after a write error, only close it. Raises LogWriteError when the rest
+        cannot be written (or the error no call has raised yet)."""
+        if not self._finished:
+            self._closing = True
+            self._release()
+            self._done.acquire()  # Ctrl-C may end the wait; a second close waits again
+            self._done.release()
+        self._raise_failure()
+
+    # -- the writer thread ---------------------------------------------------------------------
+
+    def _run(self) -> None:
         try:
-            for t_ns, data in held:
-                add(ch, t_ns, data, t_ns, self._written + n)
-                n += 1
+            while True:
+                self._wake.acquire(timeout=0.25)
+                closing = self._closing
+                self.writer_busy = True
+                self._advance(self._n)
+                if closing:
+                    if self.failed is None:
+                        self._feed(self._n)
+                        self._w.finish()  # type: ignore[no-untyped-call]
+                    break
+                self.writer_busy = False
         except OSError as err:
-            raise self._failure(err) from None
+            self._failure(err)
+        except BaseException as err:  # noqa: BLE001 -- raised in the caller's thread instead
+            self._crash = err
         finally:
-            del held[:n]
-            self._written += n
-            self._in_chunk += n
+            self.writer_busy = False
+            with contextlib.suppress(OSError):
+                self._f.close()
+            self._finished = True
+            self._done.release()
 
-    def _hand_over_direct(self) -> None:
-        """:meth:`_hand_over` without a ``Writer.add_message`` call a tick: the held records (their
-        heads packed by :meth:`tick`) go into the open chunk in one write, and the chunk's message
-        index and the file's statistics are kept as add_message keeps them, message by message."""
-        held = self._held
-        if not held:
+    def _advance(self, n: int) -> None:
+        """Replay the hand-over rule over the first ``n`` ticks and the events queued: a hand-over
+        every 32 ticks, and before each event; a chunk written at the first hand-over that
+        completes it."""
+        events, chunk_ticks = self._events, self._chunk_ticks
+        while True:
+            end = self._mark + self._slice
+            if events and events[0][0] < end:
+                at, t_ns, data = events.popleft()
+                self._feed(at)
+                self._in_chunk += at - self._mark
+                self._mark = at
+                self._json(self._event_ch, t_ns, data)
+            elif end <= n:
+                self._in_chunk += end - self._mark
+                self._mark = end
+                if self._in_chunk >= chunk_ticks:
+                    self._feed(end)
+                    self._w.flush()  # type: ignore[no-untyped-call]
+                    self._in_chunk = 0
+                    self.chunks_written += 1
+            else:
+                return
+
+    def _feed(self, upto: int) -> None:
+        """Ticks ``self._consumed`` .. ``upto`` from the ring into the open chunk."""
+        start = self._consumed
+        cap = self._cap
+        while start < upto:
+            a = start % cap
+            b = min(cap, a + (upto - start))
+            self._feed_slots(start, a, b)
+            start += b - a
+            self._consumed = start
+
+    def _feed_slots(self, first: int, a: int, b: int) -> None:
+        """Ring slots a..b (ticks first ..) into the open chunk, as add_message would add them:
+        the records in one write, the chunk's message index and the file's statistics kept as
+        add_message keeps them, message by message."""
+        rsize = self._rsize
+        times = self._times[a:b].tolist()
+        records = memoryview(self._ring)[a * rsize:b * rsize]
+        ch, n = self._tick_ch, b - a
+        if self._direct is None:
+            for i, t_ns in enumerate(times):
+                data = bytes(records[i * rsize + _MESSAGE_OVERHEAD:(i + 1) * rsize])
+                self._add(ch, t_ns, data, t_ns, first + i)
             return
-        cb, st = self._direct  # type: ignore[misc]
-        ch, n = self._tick_ch, len(held)
-        times = [t for t, _ in held]
+        cb, st = self._direct
         lo, hi = min(times), max(times)
         st.message_start_time = lo if st.message_count == 0 else min(lo, st.message_start_time)
         st.message_end_time = max(hi, st.message_end_time)
@@ -447,59 +610,11 @@ class Recorder:
         cb.message_end_time = max(cb.message_end_time, hi)
         index = cb.message_indices.get(ch)
         if not index:
-            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
-        size = len(held[0][1])  # every tick record has the same size
+            index = cb.message_indices[ch] = _TickIndex(channel_id=ch, records=[])
         start = cb.count
-        index.records.extend(zip(times, range(start, start + n * size, size), strict=True))
+        index.records.extend(zip(times, range(start, start + n * rsize, rsize), strict=True))
         cb.num_messages += n
-        cb.record_writer.write(b"".join([data for _, data in held]))
-        held.clear()
-        self._written += n
-        self._in_chunk += n
-
-    def tick(self, t_ns: int, values: tuple[Any, ...]) -> None:
-        """One tick: ``values`` flat in the layout's field order. Raises LogWriteError when the chunk
-        it completes cannot be written."""
-        held = self._held
-        if self._direct is not None:  # the MCAP record whole: its sequence is the tick's number
-            held.append((t_ns, self._pack_record(_OP_MESSAGE, self._size + 22, self._tick_ch,
-                                                 self._written + len(held), t_ns, t_ns, *values)))
-        else:
-            held.append((t_ns, self._pack(*values)))  # one step: the tick is held, or it is not
-        if len(held) >= self._slice:
-            self._write_held()
-
-    def _write_held(self) -> None:
-        """The held ticks to the writer, and the chunk to the file once it is full."""
-        with _signals_held():
-            self._hand_over()
-            if self._in_chunk >= self._chunk_ticks:
-                try:
-                    self._w.flush()  # type: ignore[no-untyped-call]
-                except OSError as err:
-                    raise self._failure(err) from None
-                self._in_chunk = 0
-
-    def event(self, t_ns: int, kind: str, **fields: Any) -> None:
-        if self.failed is None:
-            with _signals_held():
-                self._hand_over()
-                self._json(self._event_ch, t_ns, {"event": kind, **fields})
-
-    def close(self) -> None:
-        """Finish the file (the held ticks, its summary and footer); after a write error, only
-        close it. Raises LogWriteError when the rest cannot be written."""
-        if self._f.closed:
-            return
-        with _signals_held():
-            try:
-                if self.failed is None:
-                    self._hand_over()
-                    self._w.finish()  # type: ignore[no-untyped-call]
-            except OSError as err:
-                raise self._failure(err) from None
-            finally:
-                self._f.close()
+        cb.record_writer.write(records)
 
 
 class Log:
