@@ -27,6 +27,9 @@ from sim import Plant
 from virtual_device import VirtualDevice, load_profile
 
 N_MICRO = 5000
+#: the real-time summary keys the JSON carries at its top (the rest is in ``realtime_detail``)
+REALTIME_KEYS = ("lateness_us_p50", "lateness_us_p99", "lateness_us_p999", "lateness_us_max", "miss_rate",
+                 "overruns", "scheduler")
 
 
 def _per_call_us(fn: Any, n: int = N_MICRO) -> float:
@@ -213,7 +216,10 @@ def run_bench(
     rss_minutes: float = 10.0,
     doc: Path | None = None,
     campaign: bool = False,
+    realtime_fifo: bool = True,
 ) -> dict[str, Any]:
+    """All of ``rig bench``'s measurements in one invocation. ``realtime_fifo``: also the
+    real-time run under SCHED_FIFO (where refused, that run says so in its ``scheduler``)."""
     sc = load_scenario(DEFAULT_SCENARIO)
     sc.duration = seconds
     resolve_firmware(firmware)  # build before timing
@@ -288,34 +294,27 @@ def run_bench(
         extra["real_time_factor_10ms"] = rtf10
         extra["period_10ms_speedup"] = rtf10 / (1e6 * dt / loop_us)
         if realtime_seconds > 0:
-            scr = load_scenario(DEFAULT_SCENARIO)
-            scr.duration = realtime_seconds
-            rrun = Run(scr, tmp_p / "realtime", firmware=firmware, mode="realtime")
-            rres = rrun.execute()
-            if rres.error:
-                raise RuntimeError(f"bench real-time run failed: {rres.error}")
-            rt = dict(rres.realtime or {})
-            extra["realtime"] = {
-                k: rt.get(k)
-                for k in (
-                    "lateness_us_p50",
-                    "lateness_us_p99",
-                    "lateness_us_p999",
-                    "lateness_us_max",
-                    "miss_rate",
-                )
-            }
-            extra["realtime_detail"] = rt
-            if doc is not None and rrun.rt_stats is not None:
-                from rig.figures import write_realtime_figure
+            # without and with SCHED_FIFO (--rt-priority), one after the other in this run
+            for key, prio in (("realtime", False), ("realtime_fifo", True))[: 2 if realtime_fifo else 1]:
+                scr = load_scenario(DEFAULT_SCENARIO)
+                scr.duration = realtime_seconds
+                rrun = Run(scr, tmp_p / key, firmware=firmware, mode="realtime", rt_priority=prio)
+                rres = rrun.execute()
+                if rres.error:
+                    raise RuntimeError(f"bench real-time run ({key}) failed: {rres.error}")
+                rt = dict(rres.realtime or {})
+                extra[key] = {k: rt.get(k) for k in REALTIME_KEYS}
+                extra[f"{key}_detail"] = rt
+                if doc is not None and rrun.rt_stats is not None and key == "realtime":
+                    from rig.figures import write_realtime_figure
 
-                extra["realtime_figure"] = str(
-                    write_realtime_figure(
-                        rrun.rt_stats.lateness_ns,
-                        doc.parent / "figures" / "performance_realtime.png",
-                        "rig bench",
+                    extra["realtime_figure"] = str(
+                        write_realtime_figure(
+                            rrun.rt_stats.lateness_ns,
+                            doc.parent / "figures" / "performance_realtime.png",
+                            "rig bench",
+                        )
                     )
-                )
         if rss_minutes > 0:
             scm = load_scenario(DEFAULT_SCENARIO)
             scm.duration = rss_minutes * 60.0
@@ -446,33 +445,70 @@ def write_performance_doc(r: dict[str, Any], path: Path) -> None:
     for fn, pct, calls in r.get("profile", []):
         lines.append(f"| `{fn}` | {pct:.1f} | {calls:.2f} |")
     if rt:
+        lines += ["", "## Real time (1 kHz on the wall clock)", ""]
+        for key in ("realtime_detail", "realtime_fifo_detail"):
+            if r.get(key):
+                lines += realtime_lines(r[key])
         lines += [
-            "",
-            "## Real time (1 kHz on the wall clock)",
-            "",
-            f"Over {rt['ticks']} ticks ({rt['ticks'] / 1000:.0f} s), {rt['scheduler']}:",
-            "",
-            f"- lateness p50 {rt['lateness_us_p50']:.1f} µs, p99 {rt['lateness_us_p99']:.1f} µs "
-            f"(goal ≤ 50), p99.9 {rt['lateness_us_p999']:.1f} µs (goal ≤ 200), max "
-            f"{rt['lateness_us_max']:.0f} µs;",
-            f"- missed commands {rt['misses']} of {rt['owed']} owed ({100 * rt['miss_rate']:.2f} %, goal "
-            f"≤ 0.1 %), held as the policy says; overruns {rt['overruns']}.",
-            "",
             "Policies (rig/realtime.py): a command is applied when it arrives; one not there by "
             "the tick it is",
             "owed for is a miss, and the last command is held; simulated time stays exact "
             "through an overrun,",
-            "which is counted and shows as the next tick's lateness. SCHED_FIFO (`--rt-priority`) "
-            "made the tail",
-            "worse here: the spinning rig starves the kernel worker that moves pty data on its CPU. What",
-            "dominates the tail is the rig's own work on the ticks where it exceeds 1 ms (the "
-            "recorder's chunk",
-            "compression and the VM's scheduling), not the pacer.",
+            "which is counted and shows as the next tick's lateness. The recorder packs a tick into "
+            "a preallocated ring;",
+            "its writer thread compresses and writes the chunks (rig/recorder.py), so a chunk costs "
+            "the paced loop",
+            "no work of its own, only the GIL while the writer's Python parts run.",
             "",
         ]
         if r.get("realtime_figure"):
             lines.append(f"![lateness histogram](figures/{Path(r['realtime_figure']).name})")
     docstamp.write(path, "\n".join(lines) + "\n", "rig.bench")
+
+
+def _us(x: float | None) -> str:
+    return "–" if x is None else f"{x:.0f}"
+
+
+def realtime_lines(rt: dict[str, Any]) -> list[str]:
+    """The generated text of one real-time run: the tail, and what the overruns and the late
+    ticks coincide with (rig/realtime.py RealtimeStats.attribution)."""
+    lines = [
+        f"Over {rt['ticks']} ticks ({rt['ticks'] / 1000:.0f} s), {rt['scheduler']}, spinning the last "
+        f"{rt.get('spin_us', 300):.0f} µs before each deadline:",
+        "",
+        f"- lateness p50 {rt['lateness_us_p50']:.1f} µs, p99 {rt['lateness_us_p99']:.1f} µs "
+        f"(goal ≤ 50), p99.9 {rt['lateness_us_p999']:.1f} µs (goal ≤ 200), max "
+        f"{rt['lateness_us_max']:.0f} µs;",
+        f"- missed commands {rt['misses']} of {rt['owed']} owed ({100 * rt['miss_rate']:.2f} %, goal "
+        f"≤ 0.1 %), held as the policy says; overruns {rt['overruns']}.",
+    ]
+    a = rt.get("attribution")
+    if a:
+        o, late, tw, w = a["overruns"], a["late_ticks"], a["ticks_with"], a["work_us"]
+        lines += [
+            f"- the loop's own work a tick (start to the end of its record): p50 {_us(w['p50'])} µs, p99 "
+            f"{_us(w['p99'])}, p99.9 {_us(w['p999'])}, max {_us(w['max'])}; on the ticks a chunk was "
+            f"written in, p50 {_us(a['work_us_chunk_ticks']['p50'])} µs, max "
+            f"{_us(a['work_us_chunk_ticks']['max'])};",
+            f"- ticks the thread was descheduled in (an involuntary context switch, getrusage): "
+            f"{tw['descheduled']}; with a chunk written: {tw['chunk_written']}; with a garbage "
+            f"collection: {tw['gc']} (the collector is off in the loop).",
+            "",
+            "What the ticks that overran 1 ms and the late ticks coincide with (a tick may count "
+            "under several):",
+            "",
+            f"| cause | overruns ({o['ticks']}) | ticks later than {a['late_us']:.0f} µs ({late['ticks']}) |",
+            "| --- | --- | --- |",
+            f"| descheduled (involuntary context switch) | {o['descheduled']} | {late['descheduled']} |",
+            f"| a chunk written by the log's writer thread | {o['chunk_written']} | {late['chunk_written']} |",
+            f"| garbage collection | {o['gc']} | {late['gc']} |",
+            f"| the tick before overran | {o['after_overrun']} | {late['after_overrun']} |",
+            f"| started more than {a['late_us']:.0f} µs late | {o['started_late']} | – |",
+            f"| own work over 1 ms | {o['own_work_over_1ms']} | – |",
+            f"| none of these | {o['unexplained']} | {late['unexplained']} |",
+        ]
+    return [*lines, ""]
 
 
 def format_bench(r: dict[str, Any]) -> str:
@@ -496,6 +532,10 @@ def format_bench(r: dict[str, Any]) -> str:
             if k not in ("loop", "loop_cpu"):
                 lines.append(f"  {v:8.1f}  {k}")
         lines.append(f"  (the loop in CPU time: {st['loop_cpu']:.1f} us a tick)")
+    for key in ("realtime_detail", "realtime_fifo_detail"):
+        if r.get(key):
+            lines.append(f"real time ({key.removesuffix('_detail')}):")
+            lines += [f"  {line}" for line in realtime_lines(r[key]) if line]
     if "campaign" in r:
         c = r["campaign"]
         lines.append(f"campaign: {c['runs']} runs, {c['one_worker_s']:.1f} s on 1 worker, "

@@ -237,7 +237,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     res = run_bench(seconds=args.seconds, firmware=args.firmware, realtime_seconds=args.realtime_seconds,
                     rss_minutes=args.rss_minutes, doc=None if args.no_doc else Path(args.doc),
-                    campaign=args.campaign)
+                    campaign=args.campaign, realtime_fifo=not args.no_fifo)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -512,6 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--firmware", default=None)
     b.add_argument("--realtime-seconds", type=float, default=30.0,
                    help="length of the real-time measurement (0 skips it; 300 for the 5-minute goal)")
+    b.add_argument("--no-fifo", action="store_true",
+                   help="skip the second real-time run, under SCHED_FIFO (--rt-priority)")
     b.add_argument("--rss-minutes", type=float, default=10.0,
                    help="simulated minutes of the memory run (RSS at minute 1 and at the end; 0 skips)")
     b.add_argument("--doc", default=str(Path(__file__).resolve().parents[1] / "docs" / "performance.md"))

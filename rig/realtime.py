@@ -26,6 +26,7 @@ from __future__ import annotations
 import array
 import gc
 import os
+import resource
 import select
 import time
 from collections.abc import Callable
@@ -48,31 +49,103 @@ from sim import Plant
 from virtual_device import VirtualDevice
 
 SPIN_NS = 300_000  # spin the last 0.3 ms before a deadline; wait on the link before that
+#: the spin under SCHED_FIFO: the rig preempts everything else on its CPU when it wakes, so it
+#: needs less slack; spinning longer starves the kernel's pty worker on that CPU
+SPIN_FIFO_NS = 50_000
 # SCHED_FIFO is optional (--rt-priority): measured here it made p99 lateness worse (240 us
 # against 47 without), because the spinning rig starves the kernel worker that moves pty
 # data on its CPU; a real board's USB-serial path may differ (docs/performance.md)
 
 
+#: what happened around a tick (RealtimeStats.marks): in the wait before its start (from the
+#: previous tick's end), and in its work (from its start to the end of its record)
+WAIT_DESCHEDULED = 1  # the thread was preempted (an involuntary context switch, getrusage)
+WAIT_CHUNK = 2        # the log's writer thread wrote a chunk, or was at work when the tick began
+WAIT_GC = 4           # the garbage collector ran
+WORK_DESCHEDULED = 8
+WORK_CHUNK = 16
+WORK_GC = 32
+AFTER_OVERRUN = 64    # the tick before overran (this one starts late because of it)
+#: a tick this late counts as late in the attribution (the p99.9 goal, docs/performance.md)
+LATE_NS = 200_000
+
+
+def _quantiles(values: list[int], scale: float = 1e3) -> dict[str, float | None]:
+    s = sorted(values)
+    n = len(s)
+
+    def q(p: float) -> float | None:
+        return s[min(n - 1, int(p * n))] / scale if n else None
+
+    return {"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": s[-1] / scale if n else None}
+
+
 @dataclass
 class RealtimeStats:
     lateness_ns: array.array[int] = field(default_factory=lambda: array.array("q"))
+    #: the paced loop's own work a tick: from the tick's start to the end of its record
+    work_ns: array.array[int] = field(default_factory=lambda: array.array("q"))
+    #: per tick, the WAIT_* / WORK_* / AFTER_OVERRUN bits
+    marks: array.array[int] = field(default_factory=lambda: array.array("B"))
+    #: per tick, 1 if its work ended after the next tick's deadline
+    overran: array.array[int] = field(default_factory=lambda: array.array("B"))
     misses: int = 0
     overruns: int = 0
     owed: int = 0
     scheduler: str = "default"
+    spin_us: float = SPIN_NS / 1e3
+
+    def attribution(self) -> dict[str, Any]:
+        """What the ticks that overran and the late ticks (lateness > LATE_NS) coincide with: a
+        tick may count under several causes; ``unexplained`` has none of them."""
+        lat, marks, over, work = self.lateness_ns, self.marks, self.overran, self.work_ns
+        n = min(len(lat), len(marks), len(over), len(work))
+        o = {"ticks": 0, "chunk_written": 0, "gc": 0, "descheduled": 0, "after_overrun": 0,
+             "started_late": 0, "own_work_over_1ms": 0, "unexplained": 0}
+        late = {"ticks": 0, "chunk_written": 0, "gc": 0, "descheduled": 0, "after_overrun": 0,
+                "unexplained": 0}
+        for k in range(n):
+            m = marks[k]
+            if over[k]:
+                o["ticks"] += 1
+                causes = [("chunk_written", m & (WAIT_CHUNK | WORK_CHUNK)), ("gc", m & (WAIT_GC | WORK_GC)),
+                          ("descheduled", m & (WAIT_DESCHEDULED | WORK_DESCHEDULED)),
+                          ("after_overrun", m & AFTER_OVERRUN), ("started_late", lat[k] > LATE_NS),
+                          ("own_work_over_1ms", work[k] > 1_000_000)]
+                hit = [name for name, c in causes if c]
+                for name in hit:
+                    o[name] += 1
+                if not hit:
+                    o["unexplained"] += 1
+            if lat[k] > LATE_NS:
+                late["ticks"] += 1
+                causes = [("chunk_written", m & WAIT_CHUNK), ("gc", m & WAIT_GC),
+                          ("descheduled", m & WAIT_DESCHEDULED), ("after_overrun", m & AFTER_OVERRUN)]
+                hit = [name for name, c in causes if c]
+                for name in hit:
+                    late[name] += 1
+                if not hit:
+                    late["unexplained"] += 1
+        chunk = [work[k] for k in range(n) if marks[k] & WORK_CHUNK]
+        plain = [work[k] for k in range(n) if not marks[k] & (WORK_CHUNK | WORK_DESCHEDULED | WORK_GC)]
+        return {"overruns": o, "late_ticks": late, "late_us": LATE_NS / 1e3,
+                "ticks_with": {"chunk_written": sum(1 for k in range(n) if marks[k] & (WAIT_CHUNK | WORK_CHUNK)),
+                               "descheduled": sum(1 for k in range(n)
+                                                  if marks[k] & (WAIT_DESCHEDULED | WORK_DESCHEDULED)),
+                               "gc": sum(1 for k in range(n) if marks[k] & (WAIT_GC | WORK_GC))},
+                "work_us": _quantiles(list(work[:n])),
+                "work_us_chunk_ticks": _quantiles(chunk),
+                "work_us_quiet_ticks": _quantiles(plain)}
 
     def summary(self) -> dict[str, Any]:
-        s = sorted(self.lateness_ns)
-        n = len(s)
-
-        def q(p: float) -> float | None:
-            return s[min(n - 1, int(p * n))] / 1e3 if n else None
-
-        return {"ticks": n, "lateness_us_p50": q(0.5), "lateness_us_p99": q(0.99),
-                "lateness_us_p999": q(0.999), "lateness_us_max": s[-1] / 1e3 if n else None,
+        q = _quantiles(list(self.lateness_ns))
+        n = len(self.lateness_ns)
+        return {"ticks": n, "lateness_us_p50": q["p50"], "lateness_us_p99": q["p99"],
+                "lateness_us_p999": q["p999"], "lateness_us_max": q["max"],
                 "misses": self.misses, "owed": self.owed,
                 "miss_rate": self.misses / self.owed if self.owed else 0.0,
-                "overruns": self.overruns, "scheduler": self.scheduler}
+                "overruns": self.overruns, "scheduler": self.scheduler, "spin_us": self.spin_us,
+                "attribution": self.attribution()}
 
 
 def set_realtime_priority(cpu: int | None = 1) -> str:
@@ -109,7 +182,16 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
                  period: int, latency: int, faults: FaultSet | None = None,
                  progress: Callable[[int, int], None] | None = None,
                  estimator: OnlineEstimator | None = None, priority: bool = False,
-                 stats: RealtimeStats | None = None, monitor: ProtocolMonitor | None = None) -> int:
+                 stats: RealtimeStats | None = None, monitor: ProtocolMonitor | None = None,
+                 spin_ns: int | None = None) -> int:
+    """Run ``n_ticks`` ticks paced on the wall clock; return the number run.
+
+    Per tick, ``stats`` gets the lateness, the loop's own work time, whether the work ended
+    after the next deadline, and marks (WAIT_* / WORK_*): an involuntary context switch of this
+    thread, a chunk the log's writer thread wrote, a garbage collection, in the wait before the
+    tick and in its work -- what ``RealtimeStats.attribution`` lays the overruns and late ticks
+    against. ``spin_ns``: the spin before each deadline (SPIN_NS, or SPIN_FIFO_NS with
+    ``priority``)."""
     # a cut link carries nothing in real time; CLOCK(RESYNC) when it is back (lockstep=False)
     path = TickPath(link, device=device, plant=plant, traj=traj, rec=rec, tick_rate_hz=tick_rate_hz,
                     period=period, estimator=estimator, faults=faults, monitor=monitor, lockstep=False)
@@ -132,6 +214,21 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
         except OSError:
             saved = None
         st.scheduler = set_realtime_priority()
+    spin = spin_ns if spin_ns is not None else (SPIN_FIFO_NS if priority and "FIFO" in st.scheduler
+                                                 else SPIN_NS)
+    st.spin_us = spin / 1e3
+    # per-tick measurements, preallocated (nothing grows inside the loop)
+    lateness = array.array("q", bytes(8 * n_ticks))
+    work = array.array("q", bytes(8 * n_ticks))
+    marks = array.array("B", bytes(n_ticks))
+    overran = array.array("B", bytes(n_ticks))
+    usage = resource.getrusage
+    thread = resource.RUSAGE_THREAD
+    gcs = [0]
+
+    def gc_seen(phase: str, _info: dict[str, Any]) -> None:
+        if phase == "start":
+            gcs[0] += 1
 
     last_answered = -1
 
@@ -154,22 +251,39 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
 
     gc.collect()
     gc.disable()  # no collector pauses inside the paced loop; re-enabled after it
+    gc.callbacks.append(gc_seen)
+    k = 0
     t0 = mono() + 2 * dt_ns
+    csw = usage(thread).ru_nivcsw
+    chunks = rec.chunks_written
+    gc_n = 0
+    after = 0
     try:
         for k in range(n_ticks):
             deadline = t0 + k * dt_ns
-            # hybrid wait: sleep to SPIN_NS before the deadline, then spin, reading the link
+            # hybrid wait: sleep to `spin` before the deadline, then spin, reading the link
             # meanwhile so that a command's arrival time (its round trip) is measured to the us
             left = deadline - mono()
-            while left > SPIN_NS:
+            while left > spin:
                 if fd is None:
-                    sleep((left - SPIN_NS) / 1e9)
-                elif select.select(rlist, (), (), (left - SPIN_NS) / 1e9)[0]:
+                    sleep((left - spin) / 1e9)
+                elif select.select(rlist, (), (), (left - spin) / 1e9)[0]:
                     drain()  # woken by data: its arrival time is its round trip
                 left = deadline - mono()
             while mono() < deadline:
                 drain()
-            st.lateness_ns.append(mono() - deadline)
+            start = mono()
+            lateness[k] = start - deadline
+            # the wait's marks: from the previous tick's end to this start
+            c, w = usage(thread).ru_nivcsw, rec.chunks_written
+            m = after
+            if c != csw:
+                m |= WAIT_DESCHEDULED
+            if w != chunks or rec.writer_busy:
+                m |= WAIT_CHUNK
+            if gcs[0] != gc_n:
+                m |= WAIT_GC
+            csw, chunks, gc_n = c, w, gcs[0]
             q, dq, currents, adc, diag = sense(k, None)
             sent_ns[k & 0xFFF] = perf()
             frame, _, delivered = sensor_frame(k, diag, adc)
@@ -180,8 +294,7 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
                 raise exited(k) from None
             drain()
             # apply what has arrived: the newest command wins, when it arrives
-            msgs, inbox[:] = list(inbox), []
-            for mid, payload, arrived in msgs:
+            for mid, payload, arrived in inbox:
                 if mid == cmd_id:
                     c = cmd_dec(payload)
                     echo = int(c[0])
@@ -204,6 +317,7 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
                     mon.telemetry(mid, store(payload), k)
                 elif mid != BAD_FRAME:
                     mon.unexpected(mid, k)
+            inbox.clear()
             # the command owed for this tick's step is that of tick k - 1 - latency + 1 = k - latency
             owed_tick = k - max(latency, 1)
             if owed_tick >= 0 and owed_tick % period == 0:
@@ -216,13 +330,34 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
             v, tau = actuate(dq)  # steps the plant over [k, k+1)
             record(k, q, dq, tau, v, currents, adc, 1 if delivered else 0, diag,
                    (lstats.tx_frames, lstats.rx_frames, lstats.bad_frames, lstats.drops))
-            if mono() > deadline + dt_ns:
+            end = mono()
+            work[k] = end - start
+            # the work's marks: from this start to the end of its record
+            c, w = usage(thread).ru_nivcsw, rec.chunks_written
+            if c != csw:
+                m |= WORK_DESCHEDULED
+            if w != chunks:
+                m |= WORK_CHUNK
+            if gcs[0] != gc_n:
+                m |= WORK_GC
+            csw, chunks, gc_n = c, w, gcs[0]
+            marks[k] = m
+            if end > deadline + dt_ns:
                 st.overruns += 1
+                overran[k] = 1
+                after = AFTER_OVERRUN
+            else:
+                after = 0
             if progress is not None and k % 1000 == 0:
                 progress(k, n_ticks)
+        k = n_ticks
     finally:
+        gc.callbacks.remove(gc_seen)
         gc.enable()
         restore_priority(saved)
+        done = k  # the ticks measured (all of them, or up to the one that ended the run)
+        st.lateness_ns = lateness[:done] if done < n_ticks else lateness
+        st.work_ns, st.marks, st.overran = work[:done], marks[:done], overran[:done]
     if progress is not None:
         progress(n_ticks, n_ticks)
     return n_ticks
