@@ -66,6 +66,46 @@ def _echo_rtt_us(n: int) -> float:
         proc.stop()
 
 
+def pacer_floor(seconds: float, fifo: bool) -> dict[str, Any]:
+    """The machine's own floor for real time: the paced loop's wait (sleep, then spin the last
+    SPIN_NS / SPIN_FIFO_NS) with no work, ``seconds`` of 1 kHz deadlines, in this thread
+    (SCHED_FIFO on CPU 1 where ``fifo`` and permitted): its lateness quantiles, the ticks later
+    than LATE_NS, and the VM's steal time meanwhile. What the rig's tail has beyond it is the rig's."""
+    import array
+    import select
+
+    from rig.realtime import (LATE_NS, SPIN_FIFO_NS, SPIN_NS, _quantiles, _steal_ticks,
+                              restore_priority, set_realtime_priority)
+
+    saved = (os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0))
+    scheduler = set_realtime_priority() if fifo else "default"
+    spin = SPIN_FIFO_NS if "SCHED_FIFO" in scheduler.split(",")[0] else SPIN_NS
+    n = int(seconds * 1000)
+    lat = array.array("q", bytes(8 * n))
+    mono = time.monotonic_ns
+    steal0 = _steal_ticks()
+    try:
+        t0 = mono() + 2_000_000
+        for k in range(n):
+            deadline = t0 + k * 1_000_000
+            left = deadline - mono()
+            while left > spin:
+                select.select((), (), (), (left - spin) / 1e9)
+                left = deadline - mono()
+            while mono() < deadline:
+                pass
+            lat[k] = mono() - deadline
+    finally:
+        restore_priority(saved)
+    steal1 = _steal_ticks()
+    q = _quantiles(list(lat))
+    return {"seconds": seconds, "scheduler": scheduler, "spin_us": spin / 1e3,
+            "lateness_us_p50": q["p50"], "lateness_us_p99": q["p99"], "lateness_us_p999": q["p999"],
+            "lateness_us_max": q["max"], "late_ticks": sum(1 for x in lat if x > LATE_NS),
+            "steal_ms": None if steal0 is None or steal1 is None
+            else (steal1 - steal0) * 1000 / os.sysconf("SC_CLK_TCK")}
+
+
 def _rss_kib() -> int:
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -305,6 +345,8 @@ def run_bench(
                 rt = dict(rres.realtime or {})
                 extra[key] = {k: rt.get(k) for k in REALTIME_KEYS}
                 extra[f"{key}_detail"] = rt
+                # the machine's floor right after, as long, under the same scheduler
+                rt["pacer_floor"] = pacer_floor(min(realtime_seconds, 60.0), prio)
                 if doc is not None and rrun.rt_stats is not None and key == "realtime":
                     from rig.figures import write_realtime_figure
 
@@ -483,6 +525,14 @@ def realtime_lines(rt: dict[str, Any]) -> list[str]:
         f"- missed commands {rt['misses']} of {rt['owed']} owed ({100 * rt['miss_rate']:.2f} %, goal "
         f"≤ 0.1 %), held as the policy says; overruns {rt['overruns']}.",
     ]
+    fl = rt.get("pacer_floor")
+    if fl:
+        lines.append(
+            f"- the machine's floor, the same wait with no work right after ({fl['seconds']:.0f} s, "
+            f"rig/bench.py pacer_floor): lateness p99 {_us(fl['lateness_us_p99'])} µs, p99.9 "
+            f"{_us(fl['lateness_us_p999'])}, max {_us(fl['lateness_us_max'])}, {fl['late_ticks']} ticks "
+            f"later than 200 µs; the VM's steal time {_us(fl['steal_ms'])} ms (the run's: "
+            f"{_us(rt.get('steal_ms'))} ms);")
     a = rt.get("attribution")
     if a:
         o, late, tw, w = a["overruns"], a["late_ticks"], a["ticks_with"], a["work_us"]
@@ -501,7 +551,9 @@ def realtime_lines(rt: dict[str, Any]) -> list[str]:
             f"| cause | overruns ({o['ticks']}) | ticks later than {a['late_us']:.0f} µs ({late['ticks']}) |",
             "| --- | --- | --- |",
             f"| descheduled (involuntary context switch) | {o['descheduled']} | {late['descheduled']} |",
-            f"| a chunk written by the log's writer thread | {o['chunk_written']} | {late['chunk_written']} |",
+            f"| a chunk written by the log's writer thread | {o['chunk_written']} | "
+            f"{late['chunk_written']} |",
+            f"| the writer thread ran (it takes the GIL) | {o['writer_ran']} | {late['writer_ran']} |",
             f"| garbage collection | {o['gc']} | {late['gc']} |",
             f"| the tick before overran | {o['after_overrun']} | {late['after_overrun']} |",
             f"| started more than {a['late_us']:.0f} µs late | {o['started_late']} | – |",

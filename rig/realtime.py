@@ -66,6 +66,8 @@ WORK_DESCHEDULED = 8
 WORK_CHUNK = 16
 WORK_GC = 32
 AFTER_OVERRUN = 64    # the tick before overran (this one starts late because of it)
+WAIT_WRITER = 128     # the log's writer thread ran (it takes the GIL), with or without a chunk
+WORK_WRITER = 256
 #: a tick this late counts as late in the attribution (the p99.9 goal, docs/performance.md)
 LATE_NS = 200_000
 
@@ -86,7 +88,7 @@ class RealtimeStats:
     #: the paced loop's own work a tick: from the tick's start to the end of its record
     work_ns: array.array[int] = field(default_factory=lambda: array.array("q"))
     #: per tick, the WAIT_* / WORK_* / AFTER_OVERRUN bits
-    marks: array.array[int] = field(default_factory=lambda: array.array("B"))
+    marks: array.array[int] = field(default_factory=lambda: array.array("H"))
     #: per tick, 1 if its work ended after the next tick's deadline
     overran: array.array[int] = field(default_factory=lambda: array.array("B"))
     misses: int = 0
@@ -94,21 +96,24 @@ class RealtimeStats:
     owed: int = 0
     scheduler: str = "default"
     spin_us: float = SPIN_NS / 1e3
+    #: CPU time the hypervisor took from this VM over the loop (/proc/stat steal), ms
+    steal_ms: float | None = None
 
     def attribution(self) -> dict[str, Any]:
         """What the ticks that overran and the late ticks (lateness > LATE_NS) coincide with: a
         tick may count under several causes; ``unexplained`` has none of them."""
         lat, marks, over, work = self.lateness_ns, self.marks, self.overran, self.work_ns
         n = min(len(lat), len(marks), len(over), len(work))
-        o = {"ticks": 0, "chunk_written": 0, "gc": 0, "descheduled": 0, "after_overrun": 0,
-             "started_late": 0, "own_work_over_1ms": 0, "unexplained": 0}
-        late = {"ticks": 0, "chunk_written": 0, "gc": 0, "descheduled": 0, "after_overrun": 0,
-                "unexplained": 0}
+        o = {"ticks": 0, "chunk_written": 0, "writer_ran": 0, "gc": 0, "descheduled": 0,
+             "after_overrun": 0, "started_late": 0, "own_work_over_1ms": 0, "unexplained": 0}
+        late = {"ticks": 0, "chunk_written": 0, "writer_ran": 0, "gc": 0, "descheduled": 0,
+                "after_overrun": 0, "unexplained": 0}
         for k in range(n):
             m = marks[k]
             if over[k]:
                 o["ticks"] += 1
-                causes = [("chunk_written", m & (WAIT_CHUNK | WORK_CHUNK)), ("gc", m & (WAIT_GC | WORK_GC)),
+                causes = [("chunk_written", m & (WAIT_CHUNK | WORK_CHUNK)),
+                          ("writer_ran", m & (WAIT_WRITER | WORK_WRITER)), ("gc", m & (WAIT_GC | WORK_GC)),
                           ("descheduled", m & (WAIT_DESCHEDULED | WORK_DESCHEDULED)),
                           ("after_overrun", m & AFTER_OVERRUN), ("started_late", lat[k] > LATE_NS),
                           ("own_work_over_1ms", work[k] > 1_000_000)]
@@ -119,7 +124,8 @@ class RealtimeStats:
                     o["unexplained"] += 1
             if lat[k] > LATE_NS:
                 late["ticks"] += 1
-                causes = [("chunk_written", m & WAIT_CHUNK), ("gc", m & WAIT_GC),
+                causes = [("chunk_written", m & WAIT_CHUNK), ("writer_ran", m & WAIT_WRITER),
+                          ("gc", m & WAIT_GC),
                           ("descheduled", m & WAIT_DESCHEDULED), ("after_overrun", m & AFTER_OVERRUN)]
                 hit = [name for name, c in causes if c]
                 for name in hit:
@@ -129,9 +135,12 @@ class RealtimeStats:
         chunk = [work[k] for k in range(n) if marks[k] & WORK_CHUNK]
         plain = [work[k] for k in range(n) if not marks[k] & (WORK_CHUNK | WORK_DESCHEDULED | WORK_GC)]
         return {"overruns": o, "late_ticks": late, "late_us": LATE_NS / 1e3,
-                "ticks_with": {"chunk_written": sum(1 for k in range(n) if marks[k] & (WAIT_CHUNK | WORK_CHUNK)),
+                "ticks_with": {"chunk_written": sum(1 for k in range(n)
+                                                    if marks[k] & (WAIT_CHUNK | WORK_CHUNK)),
                                "descheduled": sum(1 for k in range(n)
                                                   if marks[k] & (WAIT_DESCHEDULED | WORK_DESCHEDULED)),
+                               "writer_ran": sum(1 for k in range(n)
+                                                 if marks[k] & (WAIT_WRITER | WORK_WRITER)),
                                "gc": sum(1 for k in range(n) if marks[k] & (WAIT_GC | WORK_GC))},
                 "work_us": _quantiles(list(work[:n])),
                 "work_us_chunk_ticks": _quantiles(chunk),
@@ -145,6 +154,7 @@ class RealtimeStats:
                 "misses": self.misses, "owed": self.owed,
                 "miss_rate": self.misses / self.owed if self.owed else 0.0,
                 "overruns": self.overruns, "scheduler": self.scheduler, "spin_us": self.spin_us,
+                "steal_ms": self.steal_ms,
                 "attribution": self.attribution()}
 
 
@@ -164,6 +174,28 @@ def set_realtime_priority(cpu: int | None = 1) -> str:
         except OSError as err:
             got.append(f"no affinity ({err})")
     return ", ".join(got)
+
+
+def _writer_fifo(rec: Recorder) -> str | None:
+    """The log's writer thread under SCHED_FIFO one below the paced loop's, so that no ordinary
+    process preempts it while it holds the GIL the loop waits for; None where refused."""
+    tid = rec.writer_thread_id
+    if tid is None:
+        return None
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(49))
+    except (PermissionError, OSError):
+        return None
+    return "log writer SCHED_FIFO 49"
+
+
+def _steal_ticks() -> int | None:
+    """The VM's steal time so far (/proc/stat, clock ticks), None where there is none."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def restore_priority(saved: tuple[int, Any, set[int]] | None) -> None:
@@ -214,13 +246,16 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
         except OSError:
             saved = None
         st.scheduler = set_realtime_priority()
+        writer = _writer_fifo(rec) if "FIFO" in st.scheduler else None
+        if writer is not None:
+            st.scheduler += f", {writer}"
     spin = spin_ns if spin_ns is not None else (SPIN_FIFO_NS if priority and "FIFO" in st.scheduler
                                                  else SPIN_NS)
     st.spin_us = spin / 1e3
     # per-tick measurements, preallocated (nothing grows inside the loop)
     lateness = array.array("q", bytes(8 * n_ticks))
     work = array.array("q", bytes(8 * n_ticks))
-    marks = array.array("B", bytes(n_ticks))
+    marks = array.array("H", bytes(2 * n_ticks))
     overran = array.array("B", bytes(n_ticks))
     usage = resource.getrusage
     thread = resource.RUSAGE_THREAD
@@ -255,7 +290,8 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
     k = 0
     t0 = mono() + 2 * dt_ns
     csw = usage(thread).ru_nivcsw
-    chunks = rec.chunks_written
+    chunks, rounds = rec.chunks_written, rec.writer_rounds
+    steal0 = _steal_ticks()
     gc_n = 0
     after = 0
     try:
@@ -275,15 +311,17 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
             start = mono()
             lateness[k] = start - deadline
             # the wait's marks: from the previous tick's end to this start
-            c, w = usage(thread).ru_nivcsw, rec.chunks_written
+            sw, w = usage(thread).ru_nivcsw, rec.chunks_written
             m = after
-            if c != csw:
+            if sw != csw:
                 m |= WAIT_DESCHEDULED
-            if w != chunks or rec.writer_busy:
+            if w != chunks:
                 m |= WAIT_CHUNK
+            if rec.writer_rounds != rounds or rec.writer_busy:
+                m |= WAIT_WRITER
             if gcs[0] != gc_n:
                 m |= WAIT_GC
-            csw, chunks, gc_n = c, w, gcs[0]
+            csw, chunks, gc_n, rounds = sw, w, gcs[0], rec.writer_rounds
             q, dq, currents, adc, diag = sense(k, None)
             sent_ns[k & 0xFFF] = perf()
             frame, _, delivered = sensor_frame(k, diag, adc)
@@ -333,14 +371,16 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
             end = mono()
             work[k] = end - start
             # the work's marks: from this start to the end of its record
-            c, w = usage(thread).ru_nivcsw, rec.chunks_written
-            if c != csw:
+            sw, w = usage(thread).ru_nivcsw, rec.chunks_written
+            if sw != csw:
                 m |= WORK_DESCHEDULED
             if w != chunks:
                 m |= WORK_CHUNK
+            if rec.writer_rounds != rounds:
+                m |= WORK_WRITER
             if gcs[0] != gc_n:
                 m |= WORK_GC
-            csw, chunks, gc_n = c, w, gcs[0]
+            csw, chunks, gc_n, rounds = sw, w, gcs[0], rec.writer_rounds
             marks[k] = m
             if end > deadline + dt_ns:
                 st.overruns += 1
@@ -355,6 +395,9 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
         gc.callbacks.remove(gc_seen)
         gc.enable()
         restore_priority(saved)
+        steal1 = _steal_ticks()
+        if steal0 is not None and steal1 is not None:
+            st.steal_ms = (steal1 - steal0) * 1000 / os.sysconf("SC_CLK_TCK")
         done = k  # the ticks measured (all of them, or up to the one that ended the run)
         st.lateness_ns = lateness[:done] if done < n_ticks else lateness
         st.work_ns, st.marks, st.overran = work[:done], marks[:done], overran[:done]

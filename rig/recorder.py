@@ -32,8 +32,8 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from itertools import chain
+from pathlib import Path
 from types import FrameType
 from typing import Any, BinaryIO
 
@@ -422,7 +422,8 @@ class Recorder:
                                  buffer=self._ring)["t"]
         self._n = 0  # ticks recorded (the one store that commits a tick)
         self._events: deque[tuple[int, int, bytes]] = deque()  # (ticks before it, log time, data)
-        self._wake_every = self._slice
+        # the writer thread is woken twice a chunk (each wake takes the GIL from the paced thread)
+        self._wake_every = max(self._slice, self._chunk_ticks // 2)
         self._next_wake = self._wake_every
         # the writer thread's own state: the hand-over rule replayed
         self._consumed = 0  # ticks taken from the ring (their slots are free)
@@ -432,6 +433,8 @@ class Recorder:
         self.chunks_written = 0
         #: True while the writer thread works (it holds the GIL for its Python parts)
         self.writer_busy = False
+        #: the writer thread's rounds of work so far (each takes the GIL for a while)
+        self.writer_rounds = 0
         self._closing = False
         self._finished = False
         self._wake = _thread.allocate_lock()
@@ -453,6 +456,11 @@ class Recorder:
         self._head = (_OP_MESSAGE, self._size + 22, self._tick_ch)
         self._thread = threading.Thread(target=self._run, name=f"log writer {path.name}", daemon=True)
         self._thread.start()
+
+    @property
+    def writer_thread_id(self) -> int | None:
+        """The writer thread's kernel thread id (for its scheduling policy), None once it ended."""
+        return self._thread.native_id if self._thread.is_alive() else None
 
     @property
     def ticks(self) -> int:
@@ -534,6 +542,7 @@ class Recorder:
                 self._wake.acquire(timeout=0.25)
                 closing = self._closing
                 self.writer_busy = True
+                self.writer_rounds += 1
                 self._advance(self._n)
                 if closing:
                     if self.failed is None:
@@ -543,7 +552,7 @@ class Recorder:
                 self.writer_busy = False
         except OSError as err:
             self._failure(err)
-        except BaseException as err:  # noqa: BLE001 -- raised in the caller's thread instead
+        except BaseException as err:
             self._crash = err
         finally:
             self.writer_busy = False

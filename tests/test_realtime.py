@@ -68,14 +68,15 @@ def test_attribution_counts_each_cause_of_the_overruns_and_late_ticks() -> None:
     counts under every cause it has, and under ``unexplained`` when it has none."""
     import array
 
-    from rig.realtime import (AFTER_OVERRUN, WAIT_CHUNK, WAIT_DESCHEDULED, WORK_CHUNK, WORK_GC,
+    from rig.realtime import (AFTER_OVERRUN, WAIT_CHUNK, WAIT_DESCHEDULED, WAIT_WRITER, WORK_CHUNK, WORK_GC,
                               RealtimeStats)
 
     st = RealtimeStats()
     #            quiet  overran:chunk  late:after  overran:none  late:desched  overran:work+gc
     st.lateness_ns = array.array("q", [5_000, 10_000, 900_000, 1_000, 300_000, 2_000])
     st.work_ns = array.array("q", [80_000, 950_000, 90_000, 1_200_000, 90_000, 1_500_000])
-    st.marks = array.array("B", [0, WORK_CHUNK, AFTER_OVERRUN, 0, WAIT_DESCHEDULED | WAIT_CHUNK, WORK_GC])
+    st.marks = array.array("H", [0, WORK_CHUNK, AFTER_OVERRUN, 0, WAIT_DESCHEDULED | WAIT_CHUNK | WAIT_WRITER,
+                                 WORK_GC])
     st.overran = array.array("B", [0, 1, 0, 1, 0, 1])
     a = st.attribution()
     o, late = a["overruns"], a["late_ticks"]
@@ -83,7 +84,8 @@ def test_attribution_counts_each_cause_of_the_overruns_and_late_ticks() -> None:
     assert o["own_work_over_1ms"] == 2 and o["unexplained"] == 0 and o["descheduled"] == 0
     assert late["ticks"] == 2 and late["after_overrun"] == 1
     assert late["descheduled"] == 1 and late["chunk_written"] == 1 and late["unexplained"] == 0
-    assert a["ticks_with"] == {"chunk_written": 2, "descheduled": 1, "gc": 1}
+    assert late["writer_ran"] == 1 and o["writer_ran"] == 0
+    assert a["ticks_with"] == {"chunk_written": 2, "writer_ran": 1, "descheduled": 1, "gc": 1}
     assert a["work_us"]["max"] == 1500.0
     assert a["work_us_chunk_ticks"]["max"] == 950.0
 

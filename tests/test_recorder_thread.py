@@ -147,8 +147,8 @@ def test_a_stalled_writer_makes_the_caller_wait_and_loses_nothing(tmp_path: Path
     assert (lg["q"][:, 0] == [row(k)[2] for k in range(ticks)]).all()
 
 
-def test_a_full_disk_on_the_writer_thread_is_raised_once_to_the_caller(tmp_path: Path,
-                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_full_disk_on_the_writer_thread_is_raised_once_to_the_caller(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     raised: list[BaseException | None] = []
     monkeypatch.setattr(threading, "excepthook", lambda a: raised.append(a.exc_value))
     written = [0]
@@ -163,10 +163,15 @@ def test_a_full_disk_on_the_writer_thread_is_raised_once_to_the_caller(tmp_path:
     monkeypatch.setattr(rig.recorder, "_os_write", write)
     path = tmp_path / "a.mcap"
     rec = Recorder(path, META, n_joints=2)
-    with pytest.raises(LogWriteError, match=f"cannot write the log {path}: No space left on device"):
-        for k in range(100_000):
+    got: LogWriteError | None = None
+    for k in range(100_000):
+        try:
             rec.tick(k * 1_000_000, row(k))
-            time.sleep(0.00001 if k % 32 == 0 else 0)
+        except LogWriteError as err:
+            got = err
+            break
+        time.sleep(0.00001 if k % 32 == 0 else 0)
+    assert got is not None and str(got).startswith(f"cannot write the log {path}: No space left on device")
     assert k < 5000, f"the error reached the caller only {k} ticks later"
     rec.event(k * 1_000_000, "end")  # after the error: nothing, and no second raise
     rec.close()
