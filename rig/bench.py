@@ -74,8 +74,15 @@ def pacer_floor(seconds: float, fifo: bool) -> dict[str, Any]:
     import array
     import select
 
-    from rig.realtime import (LATE_NS, SPIN_FIFO_NS, SPIN_NS, _quantiles, _steal_ticks,
-                              restore_priority, set_realtime_priority)
+    from rig.realtime import (
+        LATE_NS,
+        SPIN_FIFO_NS,
+        SPIN_NS,
+        _quantiles,
+        _steal_ticks,
+        restore_priority,
+        set_realtime_priority,
+    )
 
     saved = (os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0))
     scheduler = set_realtime_priority() if fifo else "default"
