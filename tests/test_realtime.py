@@ -68,8 +68,15 @@ def test_attribution_counts_each_cause_of_the_overruns_and_late_ticks() -> None:
     counts under every cause it has, and under ``unexplained`` when it has none."""
     import array
 
-    from rig.realtime import (AFTER_OVERRUN, WAIT_CHUNK, WAIT_DESCHEDULED, WAIT_WRITER, WORK_CHUNK, WORK_GC,
-                              RealtimeStats)
+    from rig.realtime import (
+        AFTER_OVERRUN,
+        WAIT_CHUNK,
+        WAIT_DESCHEDULED,
+        WAIT_WRITER,
+        WORK_CHUNK,
+        WORK_GC,
+        RealtimeStats,
+    )
 
     st = RealtimeStats()
     #            quiet  overran:chunk  late:after  overran:none  late:desched  overran:work+gc
