@@ -563,6 +563,8 @@ def realtime_lines(rt: dict[str, Any]) -> list[str]:
             f"| the writer thread ran (it takes the GIL) | {o['writer_ran']} | {late['writer_ran']} |",
             f"| garbage collection | {o['gc']} | {late['gc']} |",
             f"| the tick before overran | {o['after_overrun']} | {late['after_overrun']} |",
+            f"| woke from its sleep after the deadline (kernel/VM wake-up) | {o['woke_late']} | "
+            f"{late['woke_late']} |",
             f"| started more than {a['late_us']:.0f} µs late | {o['started_late']} | – |",
             f"| own work over 1 ms | {o['own_work_over_1ms']} | – |",
             f"| none of these | {o['unexplained']} | {late['unexplained']} |",

@@ -68,6 +68,8 @@ WORK_GC = 32
 AFTER_OVERRUN = 64    # the tick before overran (this one starts late because of it)
 WAIT_WRITER = 128     # the log's writer thread ran (it takes the GIL), with or without a chunk
 WORK_WRITER = 256
+WAIT_WOKE_LATE = 512  # the thread came out of its sleep after the deadline (the kernel's or the VM's
+#                       wake-up, or the GIL on the way back): the spin had nothing left to absorb
 #: a tick this late counts as late in the attribution (the p99.9 goal, docs/performance.md)
 LATE_NS = 200_000
 
@@ -105,9 +107,10 @@ class RealtimeStats:
         lat, marks, over, work = self.lateness_ns, self.marks, self.overran, self.work_ns
         n = min(len(lat), len(marks), len(over), len(work))
         o = {"ticks": 0, "chunk_written": 0, "writer_ran": 0, "gc": 0, "descheduled": 0,
-             "after_overrun": 0, "started_late": 0, "own_work_over_1ms": 0, "unexplained": 0}
+             "after_overrun": 0, "woke_late": 0, "started_late": 0, "own_work_over_1ms": 0,
+             "unexplained": 0}
         late = {"ticks": 0, "chunk_written": 0, "writer_ran": 0, "gc": 0, "descheduled": 0,
-                "after_overrun": 0, "unexplained": 0}
+                "after_overrun": 0, "woke_late": 0, "unexplained": 0}
         for k in range(n):
             m = marks[k]
             if over[k]:
@@ -115,7 +118,8 @@ class RealtimeStats:
                 causes = [("chunk_written", m & (WAIT_CHUNK | WORK_CHUNK)),
                           ("writer_ran", m & (WAIT_WRITER | WORK_WRITER)), ("gc", m & (WAIT_GC | WORK_GC)),
                           ("descheduled", m & (WAIT_DESCHEDULED | WORK_DESCHEDULED)),
-                          ("after_overrun", m & AFTER_OVERRUN), ("started_late", lat[k] > LATE_NS),
+                          ("after_overrun", m & AFTER_OVERRUN), ("woke_late", m & WAIT_WOKE_LATE),
+                          ("started_late", lat[k] > LATE_NS),
                           ("own_work_over_1ms", work[k] > 1_000_000)]
                 hit = [name for name, c in causes if c]
                 for name in hit:
@@ -126,7 +130,8 @@ class RealtimeStats:
                 late["ticks"] += 1
                 causes = [("chunk_written", m & WAIT_CHUNK), ("writer_ran", m & WAIT_WRITER),
                           ("gc", m & WAIT_GC),
-                          ("descheduled", m & WAIT_DESCHEDULED), ("after_overrun", m & AFTER_OVERRUN)]
+                          ("descheduled", m & WAIT_DESCHEDULED), ("after_overrun", m & AFTER_OVERRUN),
+                          ("woke_late", m & WAIT_WOKE_LATE)]
                 hit = [name for name, c in causes if c]
                 for name in hit:
                     late[name] += 1
@@ -141,7 +146,8 @@ class RealtimeStats:
                                                   if marks[k] & (WAIT_DESCHEDULED | WORK_DESCHEDULED)),
                                "writer_ran": sum(1 for k in range(n)
                                                  if marks[k] & (WAIT_WRITER | WORK_WRITER)),
-                               "gc": sum(1 for k in range(n) if marks[k] & (WAIT_GC | WORK_GC))},
+                               "gc": sum(1 for k in range(n) if marks[k] & (WAIT_GC | WORK_GC)),
+                               "woke_late": sum(1 for k in range(n) if marks[k] & WAIT_WOKE_LATE)},
                 "work_us": _quantiles(list(work[:n])),
                 "work_us_chunk_ticks": _quantiles(chunk),
                 "work_us_quiet_ticks": _quantiles(plain)}
@@ -187,6 +193,20 @@ def _writer_fifo(rec: Recorder) -> str | None:
     except (PermissionError, OSError):
         return None
     return "log writer SCHED_FIFO 49"
+
+
+def _firmware_fifo(proc: FirmwareProcess | None) -> str | None:
+    """The firmware process under SCHED_FIFO 48 (it blocks on its link between ticks), so that the
+    machine's other processes on its CPU do not delay its answers into misses; None where
+    refused or there is no process."""
+    pid = getattr(proc, "pid", None)
+    if not isinstance(pid, int):
+        return None
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(48))
+    except (PermissionError, OSError):
+        return None
+    return "firmware SCHED_FIFO 48"
 
 
 def _steal_ticks() -> int | None:
@@ -246,9 +266,10 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
         except OSError:
             saved = None
         st.scheduler = set_realtime_priority()
-        writer = _writer_fifo(rec) if "FIFO" in st.scheduler else None
-        if writer is not None:
-            st.scheduler += f", {writer}"
+        if "FIFO" in st.scheduler:
+            for got in (_writer_fifo(rec), _firmware_fifo(proc)):
+                if got is not None:
+                    st.scheduler += f", {got}"
     spin = spin_ns if spin_ns is not None else (SPIN_FIFO_NS if priority and "FIFO" in st.scheduler
                                                  else SPIN_NS)
     st.spin_us = spin / 1e3
@@ -306,13 +327,14 @@ def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: Sigmo
                 elif select.select(rlist, (), (), (left - spin) / 1e9)[0]:
                     drain()  # woken by data: its arrival time is its round trip
                 left = deadline - mono()
+            woke_late = left < 0
             while mono() < deadline:
                 drain()
             start = mono()
             lateness[k] = start - deadline
             # the wait's marks: from the previous tick's end to this start
             sw, w = usage(thread).ru_nivcsw, rec.chunks_written
-            m = after
+            m = (after | WAIT_WOKE_LATE) if woke_late else after
             if sw != csw:
                 m |= WAIT_DESCHEDULED
             if w != chunks:

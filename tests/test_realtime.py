@@ -92,7 +92,7 @@ def test_attribution_counts_each_cause_of_the_overruns_and_late_ticks() -> None:
     assert late["ticks"] == 2 and late["after_overrun"] == 1
     assert late["descheduled"] == 1 and late["chunk_written"] == 1 and late["unexplained"] == 0
     assert late["writer_ran"] == 1 and o["writer_ran"] == 0
-    assert a["ticks_with"] == {"chunk_written": 2, "writer_ran": 1, "descheduled": 1, "gc": 1}
+    assert a["ticks_with"] == {"chunk_written": 2, "writer_ran": 1, "descheduled": 1, "gc": 1, "woke_late": 0}
     assert a["work_us"]["max"] == 1500.0
     assert a["work_us_chunk_ticks"]["max"] == 950.0
 
