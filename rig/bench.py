@@ -545,9 +545,10 @@ def realtime_lines(rt: dict[str, Any]) -> list[str]:
         o, late, tw, w = a["overruns"], a["late_ticks"], a["ticks_with"], a["work_us"]
         lines += [
             f"- the loop's own work a tick (start to the end of its record): p50 {_us(w['p50'])} µs, p99 "
-            f"{_us(w['p99'])}, p99.9 {_us(w['p999'])}, max {_us(w['max'])}; on the ticks a chunk was "
-            f"written in, p50 {_us(a['work_us_chunk_ticks']['p50'])} µs, max "
-            f"{_us(a['work_us_chunk_ticks']['max'])};",
+            f"{_us(w['p99'])}, p99.9 {_us(w['p999'])}, max {_us(w['max'])}; "
+            + (f"on the ticks a chunk was written during, p50 {_us(a['work_us_chunk_ticks']['p50'])} µs, "
+               f"max {_us(a['work_us_chunk_ticks']['max'])};" if a["work_us_chunk_ticks"]["p50"] is not None
+               else "no chunk was written during a tick's work (all in the waits between);"),
             f"- ticks the thread was descheduled in (an involuntary context switch, getrusage): "
             f"{tw['descheduled']}; with a chunk written: {tw['chunk_written']}; with a garbage "
             f"collection: {tw['gc']} (the collector is off in the loop).",

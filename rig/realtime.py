@@ -52,9 +52,12 @@ SPIN_NS = 300_000  # spin the last 0.3 ms before a deadline; wait on the link be
 #: the spin under SCHED_FIFO: the rig preempts everything else on its CPU when it wakes, so it
 #: needs less slack; spinning longer starves the kernel's pty worker on that CPU
 SPIN_FIFO_NS = 50_000
-# SCHED_FIFO is optional (--rt-priority): measured here it made p99 lateness worse (240 us
-# against 47 without), because the spinning rig starves the kernel worker that moves pty
-# data on its CPU; a real board's USB-serial path may differ (docs/performance.md)
+# SCHED_FIFO is optional (--rt-priority). On this shared 2-core VM (load 3-5) it is what makes real
+# time usable: 20 s runs, rig bench, 2026-12-22: overruns 163 against 4623 without, misses 1.6 %
+# against 12.6 %; the tail that is left is the VM's wake-up latency (every late tick woke late,
+# docs/performance.md). An earlier measurement on a quiet machine had FIFO worse at p99 (240 us
+# against 47) with a 300 us spin starving the kernel's pty worker on the rig's CPU: hence the
+# shorter spin under FIFO.
 
 
 #: what happened around a tick (RealtimeStats.marks): in the wait before its start (from the
