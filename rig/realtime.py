@@ -49,15 +49,17 @@ from sim import Plant
 from virtual_device import VirtualDevice
 
 SPIN_NS = 300_000  # spin the last 0.3 ms before a deadline; wait on the link before that
-#: the spin under SCHED_FIFO: the rig preempts everything else on its CPU when it wakes, so it
-#: needs less slack; spinning longer starves the kernel's pty worker on that CPU
-SPIN_FIFO_NS = 50_000
+#: the spin under SCHED_FIFO. Measured (20 s FIFO runs, 2026-12-22, load 1.3-3.9 on 2 cores; the
+#: ticks whose sleep ended after the deadline): 50 us 798 and 120, 150 us 44 and 44, 250 us 62, 32
+#: and 8, 400 us 18 and 37 -- the VM wakes the rig late often enough that a short spin does not
+#: absorb it; [E] 250 us leaves the kernel's pty worker on the rig's CPU three quarters of a tick
+SPIN_FIFO_NS = 250_000
 # SCHED_FIFO is optional (--rt-priority). On this shared 2-core VM (load 3-5) it is what makes real
 # time usable: 20 s runs, rig bench, 2026-12-22: overruns 163 against 4623 without, misses 1.6 %
 # against 12.6 %; the tail that is left is the VM's wake-up latency (every late tick woke late,
 # docs/performance.md). An earlier measurement on a quiet machine had FIFO worse at p99 (240 us
-# against 47) with a 300 us spin starving the kernel's pty worker on the rig's CPU: hence the
-# shorter spin under FIFO.
+# against 47), put down to a 300 us spin starving the kernel's pty worker on the rig's CPU; with
+# the writer and the firmware also under FIFO that did not show today (SPIN_FIFO_NS).
 
 
 #: what happened around a tick (RealtimeStats.marks): in the wait before its start (from the
