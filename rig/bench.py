@@ -27,6 +27,9 @@ from sim import Plant
 from virtual_device import VirtualDevice, load_profile
 
 N_MICRO = 5000
+#: the real-time summary keys the JSON carries at its top (the rest is in ``realtime_detail``)
+REALTIME_KEYS = ("lateness_us_p50", "lateness_us_p99", "lateness_us_p999", "lateness_us_max", "miss_rate",
+                 "overruns", "scheduler")
 
 
 def _per_call_us(fn: Any, n: int = N_MICRO) -> float:
@@ -61,6 +64,53 @@ def _echo_rtt_us(n: int) -> float:
     finally:
         link.close()
         proc.stop()
+
+
+def pacer_floor(seconds: float, fifo: bool) -> dict[str, Any]:
+    """The machine's own floor for real time: the paced loop's wait (sleep, then spin the last
+    SPIN_NS / SPIN_FIFO_NS) with no work, ``seconds`` of 1 kHz deadlines, in this thread
+    (SCHED_FIFO on CPU 1 where ``fifo`` and permitted): its lateness quantiles, the ticks later
+    than LATE_NS, and the VM's steal time meanwhile. What the rig's tail has beyond it is the rig's."""
+    import array
+    import select
+
+    from rig.realtime import (
+        LATE_NS,
+        SPIN_FIFO_NS,
+        SPIN_NS,
+        _quantiles,
+        _steal_ticks,
+        restore_priority,
+        set_realtime_priority,
+    )
+
+    saved = (os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0))
+    scheduler = set_realtime_priority() if fifo else "default"
+    spin = SPIN_FIFO_NS if "SCHED_FIFO" in scheduler.split(",")[0] else SPIN_NS
+    n = int(seconds * 1000)
+    lat = array.array("q", bytes(8 * n))
+    mono = time.monotonic_ns
+    steal0 = _steal_ticks()
+    try:
+        t0 = mono() + 2_000_000
+        for k in range(n):
+            deadline = t0 + k * 1_000_000
+            left = deadline - mono()
+            while left > spin:
+                select.select((), (), (), (left - spin) / 1e9)
+                left = deadline - mono()
+            while mono() < deadline:
+                pass
+            lat[k] = mono() - deadline
+    finally:
+        restore_priority(saved)
+    steal1 = _steal_ticks()
+    q = _quantiles(list(lat))
+    return {"seconds": seconds, "scheduler": scheduler, "spin_us": spin / 1e3,
+            "lateness_us_p50": q["p50"], "lateness_us_p99": q["p99"], "lateness_us_p999": q["p999"],
+            "lateness_us_max": q["max"], "late_ticks": sum(1 for x in lat if x > LATE_NS),
+            "steal_ms": None if steal0 is None or steal1 is None
+            else (steal1 - steal0) * 1000 / os.sysconf("SC_CLK_TCK")}
 
 
 def _rss_kib() -> int:
@@ -213,7 +263,10 @@ def run_bench(
     rss_minutes: float = 10.0,
     doc: Path | None = None,
     campaign: bool = False,
+    realtime_fifo: bool = True,
 ) -> dict[str, Any]:
+    """All of ``rig bench``'s measurements in one invocation. ``realtime_fifo``: also the
+    real-time run under SCHED_FIFO (where refused, that run says so in its ``scheduler``)."""
     sc = load_scenario(DEFAULT_SCENARIO)
     sc.duration = seconds
     resolve_firmware(firmware)  # build before timing
@@ -288,34 +341,29 @@ def run_bench(
         extra["real_time_factor_10ms"] = rtf10
         extra["period_10ms_speedup"] = rtf10 / (1e6 * dt / loop_us)
         if realtime_seconds > 0:
-            scr = load_scenario(DEFAULT_SCENARIO)
-            scr.duration = realtime_seconds
-            rrun = Run(scr, tmp_p / "realtime", firmware=firmware, mode="realtime")
-            rres = rrun.execute()
-            if rres.error:
-                raise RuntimeError(f"bench real-time run failed: {rres.error}")
-            rt = dict(rres.realtime or {})
-            extra["realtime"] = {
-                k: rt.get(k)
-                for k in (
-                    "lateness_us_p50",
-                    "lateness_us_p99",
-                    "lateness_us_p999",
-                    "lateness_us_max",
-                    "miss_rate",
-                )
-            }
-            extra["realtime_detail"] = rt
-            if doc is not None and rrun.rt_stats is not None:
-                from rig.figures import write_realtime_figure
+            # without and with SCHED_FIFO (--rt-priority), one after the other in this run
+            for key, prio in (("realtime", False), ("realtime_fifo", True))[: 2 if realtime_fifo else 1]:
+                scr = load_scenario(DEFAULT_SCENARIO)
+                scr.duration = realtime_seconds
+                rrun = Run(scr, tmp_p / key, firmware=firmware, mode="realtime", rt_priority=prio)
+                rres = rrun.execute()
+                if rres.error:
+                    raise RuntimeError(f"bench real-time run ({key}) failed: {rres.error}")
+                rt = dict(rres.realtime or {})
+                extra[key] = {k: rt.get(k) for k in REALTIME_KEYS}
+                extra[f"{key}_detail"] = rt
+                # the machine's floor right after, as long, under the same scheduler
+                rt["pacer_floor"] = pacer_floor(min(realtime_seconds, 60.0), prio)
+                if doc is not None and rrun.rt_stats is not None and key == "realtime":
+                    from rig.figures import write_realtime_figure
 
-                extra["realtime_figure"] = str(
-                    write_realtime_figure(
-                        rrun.rt_stats.lateness_ns,
-                        doc.parent / "figures" / "performance_realtime.png",
-                        "rig bench",
+                    extra["realtime_figure"] = str(
+                        write_realtime_figure(
+                            rrun.rt_stats.lateness_ns,
+                            doc.parent / "figures" / "performance_realtime.png",
+                            "rig bench",
+                        )
                     )
-                )
         if rss_minutes > 0:
             scm = load_scenario(DEFAULT_SCENARIO)
             scm.duration = rss_minutes * 60.0
@@ -446,33 +494,83 @@ def write_performance_doc(r: dict[str, Any], path: Path) -> None:
     for fn, pct, calls in r.get("profile", []):
         lines.append(f"| `{fn}` | {pct:.1f} | {calls:.2f} |")
     if rt:
+        lines += ["", "## Real time (1 kHz on the wall clock)", ""]
+        for key in ("realtime_detail", "realtime_fifo_detail"):
+            if r.get(key):
+                lines += realtime_lines(r[key])
         lines += [
-            "",
-            "## Real time (1 kHz on the wall clock)",
-            "",
-            f"Over {rt['ticks']} ticks ({rt['ticks'] / 1000:.0f} s), {rt['scheduler']}:",
-            "",
-            f"- lateness p50 {rt['lateness_us_p50']:.1f} µs, p99 {rt['lateness_us_p99']:.1f} µs "
-            f"(goal ≤ 50), p99.9 {rt['lateness_us_p999']:.1f} µs (goal ≤ 200), max "
-            f"{rt['lateness_us_max']:.0f} µs;",
-            f"- missed commands {rt['misses']} of {rt['owed']} owed ({100 * rt['miss_rate']:.2f} %, goal "
-            f"≤ 0.1 %), held as the policy says; overruns {rt['overruns']}.",
-            "",
             "Policies (rig/realtime.py): a command is applied when it arrives; one not there by "
             "the tick it is",
             "owed for is a miss, and the last command is held; simulated time stays exact "
             "through an overrun,",
-            "which is counted and shows as the next tick's lateness. SCHED_FIFO (`--rt-priority`) "
-            "made the tail",
-            "worse here: the spinning rig starves the kernel worker that moves pty data on its CPU. What",
-            "dominates the tail is the rig's own work on the ticks where it exceeds 1 ms (the "
-            "recorder's chunk",
-            "compression and the VM's scheduling), not the pacer.",
+            "which is counted and shows as the next tick's lateness. The recorder packs a tick into "
+            "a preallocated ring;",
+            "its writer thread compresses and writes the chunks (rig/recorder.py), so a chunk costs "
+            "the paced loop",
+            "no work of its own, only the GIL while the writer's Python parts run.",
             "",
         ]
         if r.get("realtime_figure"):
             lines.append(f"![lateness histogram](figures/{Path(r['realtime_figure']).name})")
     docstamp.write(path, "\n".join(lines) + "\n", "rig.bench")
+
+
+def _us(x: float | None) -> str:
+    return "–" if x is None else f"{x:.0f}"
+
+
+def realtime_lines(rt: dict[str, Any]) -> list[str]:
+    """The generated text of one real-time run: the tail, and what the overruns and the late
+    ticks coincide with (rig/realtime.py RealtimeStats.attribution)."""
+    lines = [
+        f"Over {rt['ticks']} ticks ({rt['ticks'] / 1000:.0f} s), {rt['scheduler']}, spinning the last "
+        f"{rt.get('spin_us', 300):.0f} µs before each deadline:",
+        "",
+        f"- lateness p50 {rt['lateness_us_p50']:.1f} µs, p99 {rt['lateness_us_p99']:.1f} µs "
+        f"(goal ≤ 50), p99.9 {rt['lateness_us_p999']:.1f} µs (goal ≤ 200), max "
+        f"{rt['lateness_us_max']:.0f} µs;",
+        f"- missed commands {rt['misses']} of {rt['owed']} owed ({100 * rt['miss_rate']:.2f} %, goal "
+        f"≤ 0.1 %), held as the policy says; overruns {rt['overruns']}.",
+    ]
+    fl = rt.get("pacer_floor")
+    if fl:
+        lines.append(
+            f"- the machine's floor, the same wait with no work right after ({fl['seconds']:.0f} s, "
+            f"rig/bench.py pacer_floor): lateness p99 {_us(fl['lateness_us_p99'])} µs, p99.9 "
+            f"{_us(fl['lateness_us_p999'])}, max {_us(fl['lateness_us_max'])}, {fl['late_ticks']} ticks "
+            f"later than 200 µs; the VM's steal time {_us(fl['steal_ms'])} ms (the run's: "
+            f"{_us(rt.get('steal_ms'))} ms);")
+    a = rt.get("attribution")
+    if a:
+        o, late, tw, w = a["overruns"], a["late_ticks"], a["ticks_with"], a["work_us"]
+        lines += [
+            f"- the loop's own work a tick (start to the end of its record): p50 {_us(w['p50'])} µs, p99 "
+            f"{_us(w['p99'])}, p99.9 {_us(w['p999'])}, max {_us(w['max'])}; "
+            + (f"on the ticks a chunk was written during, p50 {_us(a['work_us_chunk_ticks']['p50'])} µs, "
+               f"max {_us(a['work_us_chunk_ticks']['max'])};" if a["work_us_chunk_ticks"]["p50"] is not None
+               else "no chunk was written during a tick's work (all in the waits between);"),
+            f"- ticks the thread was descheduled in (an involuntary context switch, getrusage): "
+            f"{tw['descheduled']}; with a chunk written: {tw['chunk_written']}; with a garbage "
+            f"collection: {tw['gc']} (the collector is off in the loop).",
+            "",
+            "What the ticks that overran 1 ms and the late ticks coincide with (a tick may count "
+            "under several):",
+            "",
+            f"| cause | overruns ({o['ticks']}) | ticks later than {a['late_us']:.0f} µs ({late['ticks']}) |",
+            "| --- | --- | --- |",
+            f"| descheduled (involuntary context switch) | {o['descheduled']} | {late['descheduled']} |",
+            f"| a chunk written by the log's writer thread | {o['chunk_written']} | "
+            f"{late['chunk_written']} |",
+            f"| the writer thread ran (it takes the GIL) | {o['writer_ran']} | {late['writer_ran']} |",
+            f"| garbage collection | {o['gc']} | {late['gc']} |",
+            f"| the tick before overran | {o['after_overrun']} | {late['after_overrun']} |",
+            f"| woke from its sleep after the deadline (kernel/VM wake-up) | {o['woke_late']} | "
+            f"{late['woke_late']} |",
+            f"| started more than {a['late_us']:.0f} µs late | {o['started_late']} | – |",
+            f"| own work over 1 ms | {o['own_work_over_1ms']} | – |",
+            f"| none of these | {o['unexplained']} | {late['unexplained']} |",
+        ]
+    return [*lines, ""]
 
 
 def format_bench(r: dict[str, Any]) -> str:
@@ -496,6 +594,10 @@ def format_bench(r: dict[str, Any]) -> str:
             if k not in ("loop", "loop_cpu"):
                 lines.append(f"  {v:8.1f}  {k}")
         lines.append(f"  (the loop in CPU time: {st['loop_cpu']:.1f} us a tick)")
+    for key in ("realtime_detail", "realtime_fifo_detail"):
+        if r.get(key):
+            lines.append(f"real time ({key.removesuffix('_detail')}):")
+            lines += [f"  {line}" for line in realtime_lines(r[key]) if line]
     if "campaign" in r:
         c = r["campaign"]
         lines.append(f"campaign: {c['runs']} runs, {c['one_worker_s']:.1f} s on 1 worker, "
