@@ -130,6 +130,17 @@ def check_target(target: str, n_joints: int | None = None) -> str | None:
     return f"unknown target {target!r}; known: {target_list(n)}"
 
 
+def torque_refusal(f: Fault, n_joints: int) -> str | None:
+    """Why fault ``f`` has no target on a torque-class device (the exoskeleton: pots on a bipolar
+    A/D, drives in torque mode, no current sensor, H-bridge or DC motor), or None when it has."""
+    if (f.layer == "signal" and f.target.startswith("pot")) or f.layer in ("link", "firmware") or (
+            f.layer == "joint" and f.kind == "locked"):
+        return None
+    return (f"{f.target}:{f.kind} is a fault of the pwm class's hardware (current sensor, H-bridge, DC "
+            f"motor, supply, gearbox friction); a torque-class device takes pot1..pot{n_joints}, "
+            f"joint1..joint{n_joints}:locked, link, firmware")
+
+
 #: the targets of the default device (listing order); a device of another joint count: targets(n)
 TARGETS = targets()
 #: the ``when`` signals of the default device; another device: when_signals(n)
@@ -320,9 +331,12 @@ class FaultSet:
     def bind(self, device: Any, plant: Any, proc: Any) -> None:
         """The run's device, plant and firmware process; FaultError, one line, for a fault whose
         target or ``when`` signal the device does not have (pot3 on a 2-joint device)."""
-        n = len(device.joints)
+        torque = not hasattr(device, "joints")  # a torque-class device (virtual_device.TorqueDevice)
+        n = device.n if torque else len(device.joints)
         for i, f in enumerate(self.faults):
             why = check_target(f.target, n)
+            if why is None and torque:
+                why = torque_refusal(f, n)
             if why is None and f.schedule.when is not None and f.schedule.when.signal not in when_signals(n):
                 why = (f"when `{f.schedule.when.text}` names {f.schedule.when.signal!r}, which this device's "
                        f"loop does not supply; a condition may name {_when_list(n)}")

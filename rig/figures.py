@@ -129,6 +129,79 @@ def duty_figure(log: Log, title: str = "") -> Figure:
     return fig
 
 
+def dac_figure(log: Log, title: str = "") -> Figure:
+    """dac.png (an all-torque device): each joint's D/A torque reference, one panel per joint."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    fig, axes = _panels(n, (10, 5) if n <= 2 else (10, 1.8 * n + 1))
+    for j in range(n):
+        axes[j].plot(t, tk["dac"][:, j].astype(float) - 2048.0, lw=0.8)
+        axes[j].set_ylabel(f"dac {j + 1} - 2048\n{labels[j]}")
+        axes[j].grid(alpha=0.3)
+        _safe_spans(axes[j], t, tk["fw_state"])
+    for ax in axes[-2 if n > 4 else -1:]:
+        ax.set_xlabel("simulated time (s)")
+    fig.suptitle(f"{title} — D/A torque reference applied (counts from 0 V)")
+    return fig
+
+
+def torques_figure(log: Log, title: str = "") -> Figure:
+    """torques.png (an all-torque device, no current sensor): each joint's drive torque at the
+    joint and the fixtures' J^T f, one panel per joint."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    fig, axes = _panels(n, (10, 5) if n <= 2 else (10, 1.8 * n + 1))
+    for j in range(n):
+        axes[j].plot(t, tk["tau_motor"][:, j], lw=0.6, label="drive")
+        axes[j].plot(t, tk["tau_ext"][:, j], lw=1.0, label="fixtures (J^T f)")
+        axes[j].set_ylabel(f"{labels[j]} (N.m)")
+        axes[j].grid(alpha=0.3)
+        _safe_spans(axes[j], t, tk["fw_state"])
+    axes[0].legend(fontsize=7, loc="upper right")
+    for ax in axes[-2 if n > 4 else -1:]:
+        ax.set_xlabel("simulated time (s)")
+    fig.suptitle(f"{title} — joint torques (ground truth)")
+    return fig
+
+
+#: the SENSOR's raw values after an all-torque device's pots, by how many there are
+#: (docs/protocol.md: the F/T sensor's six axes, then the dead-man's bit)
+_EXTRAS = {0: [], 1: ["deadman"], 6: ["fx", "fy", "fz", "tx", "ty", "tz"],
+           7: ["fx", "fy", "fz", "tx", "ty", "tz", "deadman"]}
+
+
+def torque_adc_figure(log: Log, title: str = "") -> Figure:
+    """adc.png of an all-torque device: a row per joint, pot j (left), and on the right the
+    SENSOR's values after the pots (the F/T sensor's counts, the dead-man's bit)."""
+    tk, n = log.ticks, log.n_joints
+    t = tk["t"]
+    labels = joint_labels(log)
+    width = tk["adc"].shape[1]
+    extras = _EXTRAS.get(width - n, [f"adc{c + 1}" for c in range(n, width)])
+    rows = max(n, len(extras))
+    fig, axes = _pairs(rows, (10, 5))
+    for j in range(rows):
+        if j < n:
+            axes[j][0].plot(t, tk["adc"][:, j], lw=0.6)
+            axes[j][0].set_ylabel(f"pot{j + 1} (counts)")
+            axes[j][0].set_title(labels[j], fontsize=8, loc="left")
+        else:
+            axes[j][0].set_visible(False)
+        if j < len(extras):
+            axes[j][1].plot(t, tk["adc"][:, n + j], lw=0.6)
+            axes[j][1].set_ylabel(f"{extras[j]} ({'bit' if extras[j] == 'deadman' else 'counts'})")
+        else:
+            axes[j][1].set_visible(False)
+        for ax in axes[j]:
+            ax.grid(alpha=0.3)
+    for ax in axes[rows - 1]:
+        ax.set_xlabel("simulated time (s)")
+    fig.suptitle(f"{title} — raw 12-bit A/D counts sent to the firmware")
+    return fig
+
+
 def currents_figure(log: Log, title: str = "") -> Figure:
     """currents.png: per joint (a row each) the motor current and the joint torques."""
     tk, n = log.ticks, log.n_joints
@@ -228,7 +301,8 @@ def link_figure(log: Log, title: str = "") -> Figure:
 
 def write_figures(log: Log, out_dir: Path, title: str = "", faults: list[FaultSpan] | None = None,
                   patient: bool = False, link: bool = False) -> list[Path]:
-    """angles.png, duty.png, currents.png, adc.png; with ``patient`` also patient.png (tau_ext,
+    """angles.png, duty.png, currents.png, adc.png (an all-torque device: angles.png, dac.png,
+    torques.png, adc.png); with ``patient`` also patient.png (tau_ext,
     f_hat and w), with ``link`` link.png (the link's counters). Every one marks the faults'
     onsets and spans (by default the log's time-scheduled faults; rig/hil.py passes every
     fault's measured onset). The joints are the log's (its record's joint count, its profile's
@@ -240,6 +314,9 @@ def write_figures(log: Log, out_dir: Path, title: str = "", faults: list[FaultSp
     t_end = float(t[-1]) if len(t) else 0.0
     drawn = [("angles.png", angles_figure), ("duty.png", duty_figure), ("currents.png", currents_figure),
              ("adc.png", adc_figure)]
+    if "dac" in (log.ticks.dtype.names or ()):  # an all-torque device: D/A counts, no current sensor
+        drawn = [("angles.png", angles_figure), ("dac.png", dac_figure), ("torques.png", torques_figure),
+                 ("adc.png", torque_adc_figure)]
     if patient:
         drawn.append(("patient.png", patient_figure))
     if link:

@@ -26,6 +26,8 @@ from typing import Any, TypedDict, Unpack, cast
 
 from firmware_link import LinkError, open_link
 from firmware_link.can_link import CanLink, SlcanPtyLink, frame_bits
+from firmware_link.catalogue import catalogue_for
+from firmware_link.devicecat import DeviceSpec
 from firmware_link.inproc import InprocFirmware, InprocLink
 from firmware_link.links import Link
 from rig.errors import FirmwareExited, FirmwareStalled, HandshakeError, RigError, ScenarioError
@@ -46,14 +48,15 @@ from rig.processes import (
 )
 from rig.protocol_monitor import ProtocolMonitor
 from rig.realtime import RealtimeStats, run_realtime
-from rig.recorder import LogWriteError, Recorder, read_log
+from rig.recorder import LogWriteError, Recorder, read_log, tick_layout
 from rig.scenario import Scenario, device_catalogue
 from rig.trajectory import SigmoidTrajectory
 from rig.verdict import judge
 from sim import Plant
 from sim.fixtures import Fixture, build_fixture
 from sim.urdf import nominal_model
-from virtual_device import Profile, VirtualDevice, load_profile
+from virtual_device import Profile, VirtualDevice, device_spec, load_profile
+from virtual_device.torque_device import TorqueDevice
 
 
 class Terminated(KeyboardInterrupt):
@@ -215,10 +218,42 @@ def build_fixtures(sc: Scenario, profile: Profile) -> list[Fixture]:
     return [build_fixture(fx.type, fx.params, profile, sc.seed, 1.0 / sc.tick_rate_hz) for fx in sc.fixtures]
 
 
-def firmware_params(sc: Scenario, device: VirtualDevice) -> dict[str, float]:
+def torque_model(profile: Profile, plant: Any) -> dict[str, float]:
+    """The firmware's nominal model and limits of an all-torque device (the exoskeleton, whose
+    plant is sim/exoskeleton.py's): MODEL_M{j} the diagonal of the plant's mass matrix at q = 0
+    (PyBullet's calculateMassMatrix: the arm hanging, the elbow straight); no gravity model
+    (MODEL_G1_A = MODEL_G1_B = 0: the springs balance the arm, leaving at most the 0.60 N.m of
+    the real springs' error on the shoulder and the hand's 0.37 N.m, docs/exoskeleton.md, to
+    the integral term); no friction model (the chain's losses are the device's efficiency);
+    TAU_MAX the largest chain's TQ_MAX (the firmware clamps every joint's controller output at
+    TAU_MAX, then each joint at its own TQ{j}_MAX_NM); the soft limits (SR-5) from
+    firmware.q{j}_soft_limits."""
+    import pybullet as pb
+
+    n = len(profile.joints)
+    mm = pb.calculateMassMatrix(plant.body, [0.0] * n, physicsClientId=plant._cid)
+    out = {f"MODEL_M{j + 1}": float(mm[j][j]) for j in range(n)}
+    out.update(MODEL_G1_A=0.0, MODEL_G1_B=0.0, MODEL_FRIC_B=0.0, MODEL_FRIC_C=0.0)
+    for j in range(1, n + 1):
+        lo, hi = profile.vector(f"firmware.q{j}_soft_limits", 2)
+        out[f"Q{j}_MIN_DEG"], out[f"Q{j}_MAX_DEG"] = lo, hi
+    return out
+
+
+def firmware_params(sc: Scenario, device: VirtualDevice | TorqueDevice,
+                    plant: Any = None) -> dict[str, float]:
     """Everything the firmware is told at the handshake: its calibration and
-    nominal model of the device, then the controller's preset and overrides."""
+    nominal model of the device, then the controller's preset and overrides. An all-torque
+    device (``TorqueDevice``, with its ``plant``): :func:`torque_model`, no Kalman filter
+    parameters (the firmware's defaults; the rig's online estimator is the orthosis's)."""
     p = dict(device.firmware_calibration())
+    if isinstance(device, TorqueDevice):
+        p.update(torque_model(device.profile, plant))
+        p["TAU_MAX"] = max(v for k, v in p.items() if k.startswith("TQ") and k.endswith("_MAX_NM"))
+        p.update(sc.controller.firmware_params(device.n))
+        p["TRAJ_STEEPNESS"] = sc.steepness
+        p["TRAJ_SHAPE"] = 1.0 if sc.shape == "cosine" else 0.0
+        return p
     p.update(nominal_model(device.profile))
     # the firmware's Kalman filter gets exactly the rig's filter parameters (rig/estimator.py)
     kp = kf_params_for(*device_model(device.profile, sc.current_sensor), 1.0 / sc.tick_rate_hz
@@ -353,6 +388,8 @@ class Run:
         #: the device's joint count (set from its profile when the run starts): picks the
         #: catalogue and the firmware build
         self.n_joints = 2
+        #: what picks the firmware build: the joint count, or an all-torque device's DeviceSpec
+        self.build_for: int | DeviceSpec = 2
 
     # -- set-up ------------------------------------------------------------
     def _open_link(self, cat: Any) -> Link:
@@ -361,17 +398,17 @@ class Run:
         if self.link_url not in ("pty", "pty://", "inproc"):
             raise LinkError(f"--firmware inproc runs the core in the rig's process and takes no link "
                             f"(got --link {self.link_url}); use --firmware native for a pty or CAN link")
-        return InprocLink(resolve_firmware("inproc", self.n_joints), cat)
+        return InprocLink(resolve_firmware("inproc", self.build_for), cat)
 
     def _start_firmware(self, link: Link) -> FirmwareProcess | InprocFirmware | None:
         if isinstance(link, InprocLink):
             return InprocFirmware(link, stderr_path=self.out_dir / "firmware.stderr.log")
         if isinstance(link, SlcanPtyLink):  # the native firmware on CAN: SLCAN on the pty's other end
-            binary = resolve_firmware(self.firmware_spec, self.n_joints)
+            binary = resolve_firmware(self.firmware_spec, self.build_for)
             return FirmwareProcess([str(binary), "--fd", str(link.master), "--protocol", "slcan"],
                                    stderr_path=self.out_dir / "firmware.stderr.log", pass_fds=(link.master,))
         # a pty, or the datagram link of the ARM build under QEMU; a real board: nothing to start
-        return start_on_link(link, self.firmware_spec, self.out_dir / "firmware.stderr.log", self.n_joints)
+        return start_on_link(link, self.firmware_spec, self.out_dir / "firmware.stderr.log", self.build_for)
 
     def execute(self) -> RunResult:
         """Run the scenario, owning the output folder meanwhile (OutputFolderError if another
@@ -409,13 +446,23 @@ class Run:
         dt = 1.0 / sc.tick_rate_hz
         period = sc.firmware.control_period_ms * sc.tick_rate_hz // 1000
         n_joints = len(profile.joints)
-        cat = device_catalogue(n_joints)
+        spec = device_spec(profile)
+        torque = "torque" in spec.drives
+        if torque and "pwm" in spec.drives:
+            raise ScenarioError(f"{profile.path}: device.joints: a device with both pwm and torque joints "
+                                "is not run by the rig yet (the catalogue and the firmware have it)")
+        cat = catalogue_for(DeviceSpec(*spec)) if torque else device_catalogue(n_joints)
         self.n_joints = n_joints
-        device = VirtualDevice(profile, dt, sc.seed, sc.current_sensor)
+        self.build_for = DeviceSpec(*spec) if torque else n_joints
+        plant: Plant | None = None
+        device: VirtualDevice | TorqueDevice
+        if torque:  # its F/T sensor reads the plant's handle (built below, before the first sample)
+            device = TorqueDevice(profile, dt, sc.seed, wrench_source=lambda: plant.handle_wrench)  # type: ignore[union-attr]
+        else:
+            device = VirtualDevice(profile, dt, sc.seed, sc.current_sensor)
         log_path = self.out_dir / "run.mcap"
         wall0 = time.perf_counter()
         link: Link | None = None
-        plant: Plant | None = None
         rec: Recorder | None = None
         fid: FirmwareIdentity | None = None
         error: str | None = None
@@ -436,8 +483,10 @@ class Run:
                              bad_frame_limit=sc.firmware.bad_frame_limit, tick_rate_hz=sc.tick_rate_hz,
                              telemetry_level=level)
             waypoints = sc.waypoints
+            if torque:  # its nominal model is read off the plant (torque_model)
+                plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
             try:
-                fid = handshake(link, cat, cfg, firmware_params(sc, device), waypoints,
+                fid = handshake(link, cat, cfg, firmware_params(sc, device, plant), waypoints,
                                 alive=(proc.alive if proc else (lambda: True)),
                                 exit_code=proc.poll if proc else None)
             except HandshakeError as err:
@@ -457,7 +506,8 @@ class Run:
                 # the rig takes CPU 1 (rig/realtime.py); keep the firmware off it
                 with contextlib.suppress(OSError):
                     os.sched_setaffinity(proc.pid, {0})
-            plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
+            if plant is None:
+                plant = Plant(profile, dt, gui=self.gui, fixtures=build_fixtures(sc, profile))
             self.fault_set = FaultSet([*sc.faults, *self.faults], sc.seed)
             self.fault_set.bind(device, plant, self.proc)
             if isinstance(link, CanLink):
@@ -478,7 +528,8 @@ class Run:
                     "firmware_version": fid.version, "protocol_version": fid.protocol_version,
                     "faults": [f.spec for f in self.fault_set.faults],
                     "format": "orthosis-hil log 1"}
-            rec = Recorder(log_path, meta, n_joints=len(device.joints))
+            rec = (Recorder(log_path, meta, layout=tick_layout(n_joints, True, len(cat["SENSOR"].signals) - 2))
+                   if torque else Recorder(log_path, meta, n_joints=len(device.joints)))
             rec.event(0, "start")
             rec_events = rec
 
@@ -574,7 +625,9 @@ class Run:
     def _loop(self, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
               rec: Recorder, period: int, dt: float) -> int:
         sc = self.sc
-        est = OnlineEstimator(load_profile(sc.profile), dt, sc.current_sensor) if self.estimator else None
+        # the online estimator is the pwm class's (current sensors): none for a torque-class device
+        est = (OnlineEstimator(load_profile(sc.profile), dt, sc.current_sensor)
+               if self.estimator and not isinstance(device, TorqueDevice) else None)
         if self.mode == "realtime":
             self.rt_stats = RealtimeStats()
             return run_realtime(

@@ -4,8 +4,10 @@ Tracking (per joint, degrees): e = q - q_ref with q the ground-truth angle
 and q_ref the therapy trajectory;
     RMSE = sqrt(mean(e^2)),  max_err = max |e|.
 Control energy (per joint, J): E = sum |V i| dt, the electrical energy the
-H-bridge delivers to the motor.
-Chattering of the duty u (per joint), at the tick dt:
+H-bridge delivers to the motor; on an all-torque device (no current sensor, the record's
+``dac``): E = sum |tau_motor dq| dt, the drive's mechanical energy at the joint.
+Chattering of the duty u (per joint; an all-torque device: u = (dac - 2048) / 2048, the D/A's
+reference over its half scale), at the tick dt:
     total variation per second  TV = sum |u[k+1] - u[k]| / T
     RMS of du/dt                 sqrt(mean(((u[k+1] - u[k]) / dt)^2))
     HF power fraction            share of the power of (u - mean u) above 10 Hz
@@ -51,9 +53,16 @@ def compute_metrics(ticks: np.ndarray, dt: float) -> dict[str, Any]:
         return {"rmse_deg": None, "max_err_deg": None, "energy_j": None}
     out: dict[str, Any] = {}
     out.update(tracking(ticks["q"], ticks["q_ref"]))
-    power = np.abs(ticks["voltage"] * ticks["current"])
+    names = ticks.dtype.names or ()
+    if "duty" in names:
+        power = np.abs(ticks["voltage"] * ticks["current"])
+        u = ticks["duty"]
+    else:  # an all-torque device (dac, no current sensor): the joint's mechanical power, and the
+        # D/A's torque reference as a fraction of its half scale (2048 = 0 V)
+        power = np.abs(ticks["tau_motor"] * ticks["dq"])
+        u = (ticks["dac"].astype(np.float64) - 2048.0) / 2048.0
     out["energy_j"] = [float(np.sum(power[:, j]) * dt) for j in range(power.shape[1])]
-    out.update(chattering(ticks["duty"], dt))
+    out.update(chattering(u, dt))
     safe = ticks["fw_state"] == 2
     out["safe_ticks"] = int(np.sum(safe))
     return out

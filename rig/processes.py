@@ -43,18 +43,34 @@ VARIANTS = ("host", "host-asan", "qemu")
 DEFAULT_JOINTS = 2
 
 
-def build_dir(variant: str, n_joints: int = DEFAULT_JOINTS) -> Path:
-    """Where ``make`` puts a build: build/<variant>, or build/<variant>-nj<n> for N joints."""
-    return FIRMWARE_DIR / "build" / (variant if n_joints == DEFAULT_JOINTS else f"{variant}-nj{n_joints}")
+def _device(n_joints: Any) -> tuple[int, Any]:
+    """(joint count, firmware_link DeviceSpec or None for a plain int count) of ``n_joints``,
+    an int or a DeviceSpec; a plain spec is its int."""
+    if isinstance(n_joints, int):
+        return n_joints, None
+    return (n_joints.n_joints, None) if n_joints.plain else (n_joints.n_joints, n_joints)
 
 
-def build_firmware(variant: str = "host", quiet: bool = True, n_joints: int = DEFAULT_JOINTS) -> Path:
+def build_dir(variant: str, n_joints: Any = DEFAULT_JOINTS) -> Path:
+    """Where ``make`` puts a build: build/<variant>, or build/<variant>-nj<n> for N joints, or
+    build/<variant>-<spec.tag> for a DeviceSpec with torque drives or extras."""
+    n, spec = _device(n_joints)
+    if spec is not None:
+        return FIRMWARE_DIR / "build" / f"{variant}-{spec.tag}"
+    return FIRMWARE_DIR / "build" / (variant if n == DEFAULT_JOINTS else f"{variant}-nj{n}")
+
+
+def build_firmware(variant: str = "host", quiet: bool = True, n_joints: Any = DEFAULT_JOINTS) -> Path:
     """Run the incremental build; return the binary (for ``qemu``: the build's folder's
     ``orthosis.elf``; rig/targets.py picks the ELF). A device of ``n_joints`` != 2 joints:
-    ``make NJ=<n>`` into build/<variant>-nj<n> (host variants only). Raises FirmwareBuildError."""
+    ``make NJ=<n>`` into build/<variant>-nj<n> (host variants only); a DeviceSpec with torque
+    drives or extras: ``make spec.make_args()`` into build/<variant>-<spec.tag>. Raises
+    FirmwareBuildError."""
+    device = n_joints
+    n_joints, spec = _device(device)
     if variant not in VARIANTS:
         raise ValueError(f"unknown firmware variant {variant!r}; known: {', '.join(VARIANTS)}")
-    if n_joints != DEFAULT_JOINTS and variant == "qemu":
+    if (n_joints != DEFAULT_JOINTS or spec is not None) and variant == "qemu":
         raise FirmwareBuildError(f"the ARM build is the orthosis's {DEFAULT_JOINTS}-joint firmware; a "
                                  f"{n_joints}-joint device runs on the host firmware (native, inproc)")
     if variant == "qemu":
@@ -68,7 +84,10 @@ def build_firmware(variant: str = "host", quiet: bool = True, n_joints: int = DE
     else:
         cmd = ["make", "-C", str(FIRMWARE_DIR), f"VARIANT={variant}", "-j2"]
         what, binary = "firmware", "orthosis"
-        if n_joints != DEFAULT_JOINTS:
+        if spec is not None:
+            cmd[-1:-1] = spec.make_args()
+            what = f"{n_joints}-joint firmware ({spec.tag})"
+        elif n_joints != DEFAULT_JOINTS:
             cmd.insert(-1, f"NJ={n_joints}")
             what = f"{n_joints}-joint firmware"
     if quiet:
@@ -80,19 +99,20 @@ def build_firmware(variant: str = "host", quiet: bool = True, n_joints: int = DE
     if res.returncode != 0:
         tail = "\n".join((res.stdout + res.stderr).strip().splitlines()[-25:])
         raise FirmwareBuildError(f"{what} build failed ({' '.join(cmd)}):\n{tail}")
-    out = build_dir(variant, n_joints) / binary
-    if n_joints != DEFAULT_JOINTS and not out.is_file():
+    out = build_dir(variant, device) / binary
+    if (n_joints != DEFAULT_JOINTS or spec is not None) and not out.is_file():
         raise FirmwareBuildError(f"{' '.join(cmd)} built no {out}: this firmware tree has no "
                                  f"{n_joints}-joint build (firmware/Makefile NJ=<n>)")
     return out
 
 
-def resolve_firmware(spec: str | Path | None, n_joints: int = DEFAULT_JOINTS) -> Path:
+def resolve_firmware(spec: str | Path | None, n_joints: Any = DEFAULT_JOINTS) -> Path:
     """``None``/``native`` -> the optimised host build, ``native-asan`` ->
     the sanitizer build, ``inproc`` -> the core's shared library (all built when
     missing or stale), ``qemu``, ``qemu-uart`` or ``PATH.elf`` -> a launcher of the ARM
     build under QEMU, else a path. ``n_joints``: the device's joint count, which picks the
-    build (``make NJ=<n>`` for any but 2; a QEMU target is the 2-joint build only)."""
+    build (``make NJ=<n>`` for any but 2; a QEMU target is the 2-joint build only); or the
+    device's DeviceSpec (firmware_link.devicecat), which picks the build of its drives."""
     if spec in (None, "native"):
         return build_firmware("host", n_joints=n_joints)
     if spec == "inproc":
@@ -102,7 +122,8 @@ def resolve_firmware(spec: str | Path | None, n_joints: int = DEFAULT_JOINTS) ->
     from rig import targets  # qemu, qemu-uart, PATH.elf: the ARM build under QEMU (rig/targets.py)
 
     if targets.is_target(spec):
-        if n_joints != DEFAULT_JOINTS:
+        if _device(n_joints) != (DEFAULT_JOINTS, None):
+            n_joints = _device(n_joints)[0]
             raise FirmwareError(f"firmware {spec}: the ARM build is the orthosis's {DEFAULT_JOINTS}-joint "
                                 f"firmware; a {n_joints}-joint device runs on native, native-asan or inproc")
         return targets.resolve_target(spec)
@@ -132,7 +153,7 @@ def firmware_link_url(spec: str | Path | None, url: str) -> str:
 
 
 def start_on_link(link: object, spec: str | Path | None, stderr_path: Path | None,
-                  n_joints: int = DEFAULT_JOINTS) -> FirmwareProcess | None:
+                  n_joints: Any = DEFAULT_JOINTS) -> FirmwareProcess | None:
     """Firmware ``spec`` started on ``link``: a pty's slave (``--device``) or a datagram
     link's socket (``--dgram-fd``, the ARM build under QEMU); None for any other link
     (a real board runs its own)."""

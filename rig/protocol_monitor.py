@@ -61,13 +61,18 @@ class ProtocolMonitor:
         self.period = period
         self.strict = strict_ticks
         self.on_violation = on_violation
-        self.duty_raw_max = round(1.0 / cmd.scale("duty1", 1))
-        # COMMAND's fields by position: state, duty1..dutyN, enable1..enableN, faults (any joint count)
+        # COMMAND's fields by position: state, duty1..dutyN, enable1..enableN, faults (any joint count);
+        # an all-torque device's dac1..dacN are 12-bit D/A counts, which cannot be out of range
         names = [sig.name for sig in cmd.signals]
-        n = sum(1 for name in names if re.fullmatch(r"duty[0-9]+", name))
+        duty = "duty" if "duty1" in names else "dac"
+        self.duty_raw_max = round(1.0 / cmd.scale("duty1", 1)) if duty == "duty" else 4095
+        n = sum(1 for name in names if re.fullmatch(duty + r"[0-9]+", name))
         self._state_at, self._faults_at = names.index("state"), names.index("faults")
-        d0, e0 = names.index("duty1"), names.index("enable1")
-        if names[d0:d0 + n] != [f"duty{j + 1}" for j in range(n)] or \
+        d0, e0 = names.index(f"{duty}1"), names.index("enable1")
+        #: COMMAND.faults bits defined for this device: 3N + 6, and the dead-man's (docs/protocol.md)
+        self.defined_fault_bits = DEFINED_FAULT_BITS if n == 2 and duty == "duty" else (
+            (1 << (3 * n + 6 + ("deadman" in cat["SENSOR"].index))) - 1)
+        if names[d0:d0 + n] != [f"{duty}{j + 1}" for j in range(n)] or \
                 names[e0:e0 + n] != [f"enable{j + 1}" for j in range(n)]:
             raise ValueError("catalogue: COMMAND's duty1..dutyN and enable1..enableN must each be in order, "
                              "one per joint")
@@ -146,9 +151,9 @@ class ProtocolMonitor:
         if state not in self.states:
             self.violation(tick, "state", f"COMMAND({answered}) state {state} (defined: "
                                           f"{', '.join(f'{v} {k}' for v, k in sorted(self.states.items()))})")
-        if faults & ~DEFINED_FAULT_BITS:
+        if faults & ~self.defined_fault_bits:
             self.violation(tick, "fault_bits", f"COMMAND({answered}) faults {faults:#06x}: bits "
-                                               f"{faults & ~DEFINED_FAULT_BITS:#06x} are not defined")
+                                               f"{faults & ~self.defined_fault_bits:#06x} are not defined")
         if enabled and state != STATE_RUN:
             self.violation(tick, "enable_not_run", f"COMMAND({answered}) enables a bridge in state "
                                                    f"{self.states.get(state, state)}")

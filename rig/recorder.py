@@ -95,12 +95,19 @@ def _check_joints(n_joints: int) -> int:
     return n_joints
 
 
-def tick_fields(n_joints: int) -> list[tuple[str, str, int]]:
+def tick_fields(n_joints: int, torque: bool = False, n_adc: int | None = None) -> list[tuple[str, str, int]]:
     """(name, ROS 1 type, count) of every per-tick field, in wire order, for a device with
     ``n_joints`` joints: the per-joint fields have n elements, ``adc`` 2n (pot1..potN, cur1..curN),
-    ``ee`` 3."""
+    ``ee`` 3. An all-torque device (``torque``, docs/exoskeleton.md): ``dac`` (uint16[n], the
+    COMMAND's D/A counts) in place of ``duty``, ``voltage`` the D/A's volts, ``current`` 0 (no
+    current sensor); ``n_adc``: the SENSOR's raw values after tick and status (default 2n)."""
     n = _check_joints(n_joints)
-    return [(name, t, n if c == "n" else 2 * n if c == "2n" else int(c)) for name, t, c in _TEMPLATE]
+    out = [(name, t, n if c == "n" else 2 * n if c == "2n" else int(c)) for name, t, c in _TEMPLATE]
+    if torque:
+        out = [("dac", "uint16", n) if name == "duty" else (name, t, c) for name, t, c in out]
+    if n_adc is not None:
+        out = [(name, t, n_adc) if name == "adc" else (name, t, c) for name, t, c in out]
+    return out
 
 
 class TickLayout:
@@ -126,17 +133,19 @@ class TickLayout:
                                  for name, t, c in self.fields).encode()
 
 
-_LAYOUTS: dict[int, TickLayout] = {}
+_LAYOUTS: dict[Any, TickLayout] = {}
 _SCHEMAS: dict[bytes, TickLayout | None] = {}
 _SCHEMA_LINE = re.compile(r"(uint8|uint16|uint32|int32|float64)(?:\[([0-9]{1,6})\])? ([a-z_][a-z_0-9]*)")
 
 
-def tick_layout(n_joints: int) -> TickLayout:
-    """The record layout of a device with ``n_joints`` joints (cached)."""
+def tick_layout(n_joints: int, torque: bool = False, n_adc: int | None = None) -> TickLayout:
+    """The record layout of a device with ``n_joints`` joints (cached); ``torque``, ``n_adc``:
+    :func:`tick_fields`'."""
     n = _check_joints(n_joints)
-    lay = _LAYOUTS.get(n)
+    key: Any = n if not torque and n_adc is None else (n, torque, n_adc)
+    lay = _LAYOUTS.get(key)
     if lay is None:
-        lay = _LAYOUTS[n] = TickLayout(tick_fields(n), n)
+        lay = _LAYOUTS[key] = TickLayout(tick_fields(n, torque, n_adc), n)
     return lay
 
 

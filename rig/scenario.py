@@ -39,7 +39,7 @@ from rig.faults import GRAMMAR, Fault, FaultError, parse_fault
 from rig.presets import CONTROLLERS, PRESETS, preset_params
 from sim.fixtures import POSTURES, PROFILES
 from sim.urdf import device_joints, mass_and_reach
-from virtual_device import Profile, ProfileError, load_profile
+from virtual_device import Profile, ProfileError, device_spec, load_profile
 from virtual_device.profile import PROFILE_DIR, check_joints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -301,7 +301,13 @@ def sim_limits(profile: Profile, rate_hz: int) -> dict[str, float]:
 
     m and r: sim/urdf.py mass_and_reach (the orthosis's head and frame, or a URDF file's links).
     """
-    m, r = mass_and_reach(profile)
+    if "torque" in device_spec(profile).drives:  # the exoskeleton's model: its links, its segments
+        from sim.exoskeleton import ExoModel
+
+        model = ExoModel.from_profile(profile)
+        m, r = model.total_mass, float(sum(dict(model.lengths).values()))
+    else:
+        m, r = mass_and_reach(profile)
     dt = 1.0 / rate_hz
     return {"stiffness": m / dt**2, "force": m * SIM_MAX_JOINT_VELOCITY * r / dt}
 
@@ -351,7 +357,8 @@ def check_profile(where: str, prof: Profile) -> None:
                 raise ProfileError(f"{prof.path}: {key}: expected an integer from 1 to {top}{why}, "
                                    f"got {v!r}")
         check_joints(prof)
-        device_joints(prof)
+        if "torque" not in device_spec(prof).drives:  # a torque-class device's plant builds its own URDF
+            device_joints(prof)
         stops = {f"q{j}": r for j, r in enumerate(joint_range(prof), start=1)}
         for q, (s_lo, s_hi) in stops.items():
             key = f"firmware.{q}_soft_limits"

@@ -48,6 +48,7 @@ from rig.recorder import Recorder, TickLayout, tick_layout
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
 from virtual_device import VirtualDevice
+from virtual_device.torque_device import TorqueDevice
 
 RAD2DEG = 57.29577951308232
 DEG2RAD = 0.017453292519943295
@@ -74,11 +75,12 @@ class TickPathError(RigError, ValueError):
     """The catalogue's TickField attributes and the tick record disagree."""
 
 
-_DUTY = re.compile(r"duty([1-9][0-9]*)")
+_DUTY = re.compile(r"(?:duty|dac)([1-9][0-9]*)")
 
 
 def catalogue_joints(cat: Catalogue) -> int:
-    """The joint count a catalogue is for: its COMMAND's duty1..dutyN (one duty per joint)."""
+    """The joint count a catalogue is for: its COMMAND's duty1..dutyN (one duty per joint; a
+    torque joint's is its dac{j})."""
     found = sorted(int(m.group(1)) for s in cat[COMMAND].signals if (m := _DUTY.fullmatch(s.name)))
     if not found or found != list(range(1, len(found) + 1)):
         raise TickPathError(f"catalogue: COMMAND has duties {[f'duty{j}' for j in found]}; expected "
@@ -266,7 +268,8 @@ class TickPath(Answers):
                  rec: Recorder, tick_rate_hz: int, period: int, estimator: OnlineEstimator | None,
                  faults: FaultSet | None, monitor: ProtocolMonitor | None, lockstep: bool) -> None:
         cat = link.catalogue
-        n = len(device.joints)
+        torque = isinstance(device, TorqueDevice)
+        n = device.n if torque else len(device.joints)
         if rec.n_joints != n:
             raise TickPathError(f"the device has {n} joints, the recorder's tick record {rec.n_joints}; "
                                 f"make the Recorder with n_joints={n}")
@@ -296,12 +299,14 @@ class TickPath(Answers):
             return frame, k, True
 
         self.sensor_frame = sensor_frame
-        joints = device.joints
-        duties = {f: c for f, _, c in layout.fields}["duty"]
+        joints = [] if torque else device.joints
+        command = "dac" if torque else "duty"
+        duties = {f: c for f, _, c in layout.fields}.get(command)
         if n != duties:
-            raise TickPathError(f"the device has {n} joints, the tick record {duties} duties")
+            raise TickPathError(f"the device has {n} joints, the tick record {duties} {command} elements; "
+                                f"make the Recorder with the device's layout")
         # straight-line code over the joints, compiled for this device (as the answers' stores are)
-        duty0, enable0 = layout.slots["duty"], layout.slots["enable"]
+        duty0, enable0 = layout.slots[command], layout.slots["enable"]
         js = range(n)
         ns: dict[str, Any] = {"fw": self.fw, "plant_step": plant.step}
         for j, joint in enumerate(joints):
@@ -309,7 +314,7 @@ class TickPath(Answers):
             ns[f"output{j}"] = joint.bridge.output
         ns["plant"], ns["sample"], ns["status_bits"], ns["faults"], ns["dt"] = (
             plant, device.sample, device.status_bits, faults, dt)
-        currents = f"({''.join(f'motor{j}.current, ' for j in js)})"
+        currents = f"({''.join(f'motor{j}.current, ' for j in js)})" if not torque else f"{(0.0,) * n!r}"
         # the fault set is fixed for the run: its test is taken once, here
         sense_body = ("    t = k * dt\n"
                       "    faults.begin_tick(k, t, live)\n"
@@ -318,12 +323,21 @@ class TickPath(Answers):
                       if faults else
                       "    q = plant.q\n"
                       f"    return q, plant.dq, {currents}, sample(q), status_bits()\n")
-        exec("def sense(k, live):\n" + sense_body
-             + "def actuate(dq):\n"
-             + "".join(f"    v{j}, c{j} = output{j}(fw[{duty0 + j}], fw[{enable0 + j}] == 1)\n" for j in js)
-             + f"    tau = ({''.join(f'step{j}(v{j}, c{j}, dq[{j}]), ' for j in js)})\n"
-             "    plant_step(tau)\n"
-             f"    return ({''.join(f'v{j}, ' for j in js)}), tau\n", ns)
+        if torque:  # the D/A counts and servo-on lines through the drives (TorqueDevice.actuate)
+            ns["dev_actuate"], ns["volts"] = device.actuate, device.dac.volts
+            dacs = "".join(f"fw[{duty0 + j}], " for j in js)
+            act = ("def actuate(dq):\n"
+                   f"    tau = dev_actuate(({dacs}), ({''.join(f'fw[{enable0 + j}] == 1, ' for j in js)}), dq)\n"
+                   "    plant_step(tau)\n"
+                   f"    return ({''.join(f'volts(fw[{duty0 + j}]), ' for j in js)}), tau\n")
+        else:
+            act = ("def actuate(dq):\n"
+                   + "".join(f"    v{j}, c{j} = output{j}(fw[{duty0 + j}], fw[{enable0 + j}] == 1)\n"
+                             for j in js)
+                   + f"    tau = ({''.join(f'step{j}(v{j}, c{j}, dq[{j}]), ' for j in js)})\n"
+                   "    plant_step(tau)\n"
+                   f"    return ({''.join(f'v{j}, ' for j in js)}), tau\n")
+        exec("def sense(k, live):\n" + sense_body + act, ns)
         #: sense(k, live) -> (q, dq, motor currents, ADC counts, DIAG bits): tick k's sample, faults
         #: applied (``live`` gives the signals a fault's `when` condition tests, or None)
         self.sense: Callable[[int, Callable[[], dict[str, float]] | None], tuple[Any, ...]] = ns["sense"]
@@ -355,11 +369,11 @@ class TickPath(Answers):
             """The signals a fault's `when` condition may test, at the tick's start."""
             q, dq, te = plant.q, plant.dq, plant.tau_ext
             values: dict[str, float] = {}
-            for j, m in enumerate(motors):
+            for j in range(n):
                 values[f"q{j + 1}"] = q[j] * RAD2DEG
                 values[f"dq{j + 1}"] = dq[j] * RAD2DEG
                 values[f"tau_ext{j + 1}"] = te[j]
-                values[f"current{j + 1}"] = m.current
+                values[f"current{j + 1}"] = motors[j].current if motors else 0.0
             values["fw_state"] = float(fw[state])
             if w is not None:
                 values["w"] = fw[w]
