@@ -67,6 +67,8 @@ KINDS: dict[str, dict[str, _V]] = {
              "reorder": (False, 1.0, 0.0, 1.0, "p"), "disconnect": (False, None, None, None, ""),
              "babble": (False, 1.0, 1.0, 50.0, "frames/tick")},
     "firmware": {"stall": (False, None, None, None, "")},
+    # a device with a dead-man button (the exoskeleton): the operator lets go of it
+    "deadman": {"release": (False, None, None, None, "")},
 }
 #: units the fault applies whole (ADC counts, bits, ticks, frames): 1.5 would run as 1 without a word
 WHOLE_UNITS = ("counts", "bits", "ticks", "frames/tick")
@@ -78,6 +80,9 @@ _TARGETS: tuple[tuple[str, str, bool], ...] = (
     ("firmware", "firmware", False),
 )
 _LAYER = {name: layer for name, layer, _ in _TARGETS}
+#: a target only a device with a dead-man button has (not in the listing: FaultSet.bind refuses it
+#: on a device without one)
+_LAYER["deadman"] = "deadman"
 _PER_JOINT = {name for name, _, per_joint in _TARGETS if per_joint}
 _JOINT_TARGET = re.compile(r"([a-z]+)([0-9]+)")
 #: the signals a ``when`` condition may name, per joint and of the device: those the lockstep loop
@@ -133,12 +138,12 @@ def check_target(target: str, n_joints: int | None = None) -> str | None:
 def torque_refusal(f: Fault, n_joints: int) -> str | None:
     """Why fault ``f`` has no target on a torque-class device (the exoskeleton: pots on a bipolar
     A/D, drives in torque mode, no current sensor, H-bridge or DC motor), or None when it has."""
-    if (f.layer == "signal" and f.target.startswith("pot")) or f.layer in ("link", "firmware") or (
-            f.layer == "joint" and f.kind == "locked"):
+    if (f.layer == "signal" and f.target.startswith("pot")) or f.layer in ("link", "firmware", "deadman") \
+            or (f.layer == "joint" and f.kind == "locked"):
         return None
     return (f"{f.target}:{f.kind} is a fault of the pwm class's hardware (current sensor, H-bridge, DC "
             f"motor, supply, gearbox friction); a torque-class device takes pot1..pot{n_joints}, "
-            f"joint1..joint{n_joints}:locked, link, firmware")
+            f"joint1..joint{n_joints}:locked, deadman, link, firmware")
 
 
 #: the targets of the default device (listing order); a device of another joint count: targets(n)
@@ -337,6 +342,8 @@ class FaultSet:
             why = check_target(f.target, n)
             if why is None and torque:
                 why = torque_refusal(f, n)
+            if why is None and f.layer == "deadman" and getattr(device, "deadman", None) is None:
+                why = "deadman: this device has no dead-man button (a profile's [deadman])"
             if why is None and f.schedule.when is not None and f.schedule.when.signal not in when_signals(n):
                 why = (f"when `{f.schedule.when.text}` names {f.schedule.when.signal!r}, which this device's "
                        f"loop does not supply; a condition may name {_when_list(n)}")
@@ -386,6 +393,8 @@ class FaultSet:
                 self.plant.set_locked(j, on)
             else:
                 self.plant.set_backlash(j, math.radians(f.value or 0.0) if on else 0.0)
+        elif f.layer == "deadman":
+            self.device.set_deadman(not on)
         elif f.layer == "firmware":
             if self.proc is None:
                 if on:

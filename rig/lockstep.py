@@ -55,6 +55,7 @@ from rig.tickpath import TickPath
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
 from virtual_device import VirtualDevice
+from virtual_device.torque_device import TorqueDevice
 
 STALL_DROPS = 3  # consecutive missing commands that mean the firmware stalled
 FirmwareAction = Callable[[FirmwareProcess], None]
@@ -75,7 +76,7 @@ def stderr_tail(proc: FirmwareProcess | None) -> str:
     return ("; its last stderr lines:\n  " + "\n  ".join(lines)) if lines else ""
 
 
-def run_lockstep(*, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+def run_lockstep(*, link: Link, plant: Plant, device: VirtualDevice | TorqueDevice, traj: SigmoidTrajectory,
                  rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
                  period: int, latency: int, command_timeout: float,
                  faults: FaultSet | None = None,

@@ -218,10 +218,12 @@ def build_fixtures(sc: Scenario, profile: Profile) -> list[Fixture]:
     return [build_fixture(fx.type, fx.params, profile, sc.seed, 1.0 / sc.tick_rate_hz) for fx in sc.fixtures]
 
 
-def torque_model(profile: Profile, plant: Any) -> dict[str, float]:
+def torque_model(profile: Profile, plant: Any, q0: Sequence[float] = ()) -> dict[str, float]:
     """The firmware's nominal model and limits of an all-torque device (the exoskeleton, whose
-    plant is sim/exoskeleton.py's): MODEL_M{j} the diagonal of the plant's mass matrix at q = 0
-    (PyBullet's calculateMassMatrix: the arm hanging, the elbow straight); no gravity model
+    plant is sim/exoskeleton.py's): MODEL_M{j} the diagonal of the plant's mass matrix at the
+    run's starting pose ``q0`` (rad; default q = 0), PyBullet's calculateMassMatrix. The pose
+    matters: shoulder rotation's inertia is 0.0055 kg.m^2 with the arm hanging straight (q = 0)
+    and 0.125 with the elbow at 90 deg, where the rotation swings the forearm. No gravity model
     (MODEL_G1_A = MODEL_G1_B = 0: the springs balance the arm, leaving at most the 0.60 N.m of
     the real springs' error on the shoulder and the hand's 0.37 N.m, docs/exoskeleton.md, to
     the integral term); no friction model (the chain's losses are the device's efficiency);
@@ -231,7 +233,7 @@ def torque_model(profile: Profile, plant: Any) -> dict[str, float]:
     import pybullet as pb
 
     n = len(profile.joints)
-    mm = pb.calculateMassMatrix(plant.body, [0.0] * n, physicsClientId=plant._cid)
+    mm = pb.calculateMassMatrix(plant.body, [float(x) for x in q0] or [0.0] * n, physicsClientId=plant._cid)
     out = {f"MODEL_M{j + 1}": float(mm[j][j]) for j in range(n)}
     out.update(MODEL_G1_A=0.0, MODEL_G1_B=0.0, MODEL_FRIC_B=0.0, MODEL_FRIC_C=0.0)
     for j in range(1, n + 1):
@@ -248,7 +250,7 @@ def firmware_params(sc: Scenario, device: VirtualDevice | TorqueDevice,
     parameters (the firmware's defaults; the rig's online estimator is the orthosis's)."""
     p = dict(device.firmware_calibration())
     if isinstance(device, TorqueDevice):
-        p.update(torque_model(device.profile, plant))
+        p.update(torque_model(device.profile, plant, [math.radians(x) for x in sc.initial_q_deg]))
         p["TAU_MAX"] = max(v for k, v in p.items() if k.startswith("TQ") and k.endswith("_MAX_NM"))
         p.update(sc.controller.firmware_params(device.n))
         p["TRAJ_STEEPNESS"] = sc.steepness
@@ -528,8 +530,9 @@ class Run:
                     "firmware_version": fid.version, "protocol_version": fid.protocol_version,
                     "faults": [f.spec for f in self.fault_set.faults],
                     "format": "orthosis-hil log 1"}
-            rec = (Recorder(log_path, meta, layout=tick_layout(n_joints, True, len(cat["SENSOR"].signals) - 2))
-                   if torque else Recorder(log_path, meta, n_joints=len(device.joints)))
+            n_adc = len(cat["SENSOR"].signals) - 2  # the SENSOR's raw values after tick and status
+            rec = (Recorder(log_path, meta, layout=tick_layout(n_joints, True, n_adc)) if torque
+                   else Recorder(log_path, meta, n_joints=n_joints))
             rec.event(0, "start")
             rec_events = rec
 
@@ -622,7 +625,7 @@ class Run:
         """The firmware as the loops see it: the in-process core has the same interface."""
         return cast("FirmwareProcess | None", self.proc)
 
-    def _loop(self, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+    def _loop(self, link: Link, plant: Plant, device: VirtualDevice | TorqueDevice, traj: SigmoidTrajectory,
               rec: Recorder, period: int, dt: float) -> int:
         sc = self.sc
         # the online estimator is the pwm class's (current sensors): none for a torque-class device

@@ -46,6 +46,7 @@ from rig.tickpath import TickPath
 from rig.trajectory import SigmoidTrajectory
 from sim import Plant
 from virtual_device import VirtualDevice
+from virtual_device.torque_device import TorqueDevice
 
 SPIN_NS = 300_000  # spin the last 0.3 ms before a deadline; wait on the link before that
 # SCHED_FIFO is optional (--rt-priority): measured here it made p99 lateness worse (240 us
@@ -104,7 +105,7 @@ def restore_priority(saved: tuple[int, Any, set[int]] | None) -> None:
         pass
 
 
-def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice, traj: SigmoidTrajectory,
+def run_realtime(*, link: Link, plant: Plant, device: VirtualDevice | TorqueDevice, traj: SigmoidTrajectory,
                  rec: Recorder, proc: FirmwareProcess | None, n_ticks: int, tick_rate_hz: int,
                  period: int, latency: int, faults: FaultSet | None = None,
                  progress: Callable[[int, int], None] | None = None,

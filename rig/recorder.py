@@ -103,7 +103,8 @@ def tick_fields(n_joints: int, torque: bool = False, n_adc: int | None = None) -
     current sensor); ``n_adc``: the SENSOR's raw values after tick and status (default 2n)."""
     n = _check_joints(n_joints)
     out = [(name, t, n if c == "n" else 2 * n if c == "2n" else int(c)) for name, t, c in _TEMPLATE]
-    if torque:
+    if torque:  # COMMAND.faults has 3N + 7 bits with the dead-man's (docs/protocol.md)
+        out = [(name, "uint32", c) if name == "fw_faults" else (name, t, c) for name, t, c in out]
         out = [("dac", "uint16", n) if name == "duty" else (name, t, c) for name, t, c in out]
     if n_adc is not None:
         out = [(name, t, n_adc) if name == "adc" else (name, t, c) for name, t, c in out]

@@ -264,12 +264,13 @@ class TickPath(Answers):
     ``lockstep`` says how a link fault treats a silent tick (rig/faults.py): lockstep sends
     CLOCK(k) in place of a suppressed SENSOR, real time sends nothing."""
 
-    def __init__(self, link: Link, *, device: VirtualDevice, plant: Plant, traj: SigmoidTrajectory,
-                 rec: Recorder, tick_rate_hz: int, period: int, estimator: OnlineEstimator | None,
+    def __init__(self, link: Link, *, device: VirtualDevice | TorqueDevice, plant: Plant,
+                 traj: SigmoidTrajectory, rec: Recorder, tick_rate_hz: int, period: int,
+                 estimator: OnlineEstimator | None,
                  faults: FaultSet | None, monitor: ProtocolMonitor | None, lockstep: bool) -> None:
         cat = link.catalogue
         torque = isinstance(device, TorqueDevice)
-        n = device.n if torque else len(device.joints)
+        n = device.n if isinstance(device, TorqueDevice) else len(device.joints)
         if rec.n_joints != n:
             raise TickPathError(f"the device has {n} joints, the recorder's tick record {rec.n_joints}; "
                                 f"make the Recorder with n_joints={n}")
@@ -299,7 +300,7 @@ class TickPath(Answers):
             return frame, k, True
 
         self.sensor_frame = sensor_frame
-        joints = [] if torque else device.joints
+        joints = [] if isinstance(device, TorqueDevice) else device.joints
         command = "dac" if torque else "duty"
         duties = {f: c for f, _, c in layout.fields}.get(command)
         if n != duties:
@@ -323,11 +324,12 @@ class TickPath(Answers):
                       if faults else
                       "    q = plant.q\n"
                       f"    return q, plant.dq, {currents}, sample(q), status_bits()\n")
-        if torque:  # the D/A counts and servo-on lines through the drives (TorqueDevice.actuate)
+        if isinstance(device, TorqueDevice):  # the D/A counts and servo-on lines through the drives
             ns["dev_actuate"], ns["volts"] = device.actuate, device.dac.volts
             dacs = "".join(f"fw[{duty0 + j}], " for j in js)
+            enables = "".join(f"fw[{enable0 + j}] == 1, " for j in js)
             act = ("def actuate(dq):\n"
-                   f"    tau = dev_actuate(({dacs}), ({''.join(f'fw[{enable0 + j}] == 1, ' for j in js)}), dq)\n"
+                   f"    tau = dev_actuate(({dacs}), ({enables}), dq)\n"
                    "    plant_step(tau)\n"
                    f"    return ({''.join(f'volts(fw[{duty0 + j}]), ' for j in js)}), tau\n")
         else:

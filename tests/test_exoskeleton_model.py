@@ -68,11 +68,11 @@ def test_every_shipped_profile_loads_and_the_orthosis_is_unchanged(profile: Prof
     assert all(p.source.strip() for p in profile.params.values())
 
 
-def test_the_rig_refuses_the_exoskeleton_as_a_model_only(tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture[str]) -> None:
-    """Until the loop is generalised, a scenario on this profile (by name, or by --profile PATH)
-    is refused in one line saying it is a model only, never run on the orthosis's numbers; and
-    `rig list` shows both devices with what the rig does with each."""
+def test_the_rig_runs_the_exoskeleton_and_checks_its_scenarios(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """The profile runs in the loop (device.status = "loop", tests/test_exo_loop.py runs it): an
+    orthosis scenario moved onto it is refused in one line for its 2-joint waypoints, never run on
+    the orthosis's numbers; `rig list` shows both devices with what the rig does with each."""
     from rig.cli import main  # the rig itself, from a test: the model under sim/ does not import it
 
     text = (ROOT / "scenarios" / "lateral_bending.toml").read_text()
@@ -82,18 +82,14 @@ def test_the_rig_refuses_the_exoskeleton_as_a_model_only(tmp_path: Path,
     f.write_text(edited)
     assert main(["check", str(f)]) == 2
     err = capsys.readouterr().err
-    assert ("scenario.profile: upper_limb_exoskeleton ([FSMC-exo] upper-limb exoskeleton) "
-            "is a model only") in err
-    assert "the loop runs: cervical_orthosis" in err and "Traceback" not in err
-    exo = ROOT / "virtual_device" / "profiles" / "upper_limb_exoskeleton.toml"
-    assert main(["run", "scenarios/lateral_bending.toml", "--profile", str(exo), "--out",
-                 str(tmp_path / "out")]) == 2
-    assert "--profile: upper_limb_exoskeleton" in capsys.readouterr().err
-    assert not (tmp_path / "out" / "run.mcap").exists()
+    assert "therapy.waypoints: expected a list of 1 to 64 waypoints [t_s, q1_deg" in err
+    assert "([FSMC-exo] upper-limb exoskeleton: 7 joints)" in err and "Traceback" not in err
+    assert main(["check", str(ROOT / "scenarios" / "exo_shoulder_rotation.toml")]) == 0
+    capsys.readouterr()
     assert main(["list"]) == 0
     out = capsys.readouterr().out
     assert "cervical_orthosis" in out and "2 joints" in out and "runs in the loop" in out
-    assert "upper_limb_exoskeleton" in out and "7 joints" in out and "model only" in out
+    assert "upper_limb_exoskeleton" in out and "7 joints" in out and "model only" not in out
 
 
 def test_a_profile_status_other_than_loop_or_model_is_refused(tmp_path: Path) -> None:

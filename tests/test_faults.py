@@ -54,7 +54,9 @@ def test_every_kind_has_a_target() -> None:
     from rig.faults import TARGETS
 
     layers = {layer for layer, _ in TARGETS.values()}
-    assert layers == set(KINDS)
+    # the dead-man's is a target of a device with the button only (tests/test_exo_loop.py)
+    assert layers | {"deadman"} == set(KINDS)
+    assert parse_fault("deadman:release@1s").layer == "deadman"
 
 
 # -- signal layer: what the firmware receives ----------------------------------------

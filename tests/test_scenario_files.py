@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from firmware_link.devicecat import DeviceSpec
 from rig import Run, load_scenario
 from rig.processes import build_firmware
 from rig.scenario import SCENARIO_DIR
-from virtual_device import load_profile
+from virtual_device import device_spec, load_profile
 
 FILES = sorted(SCENARIO_DIR.glob("*.toml"))
 
@@ -26,8 +27,8 @@ def test_scenario_file_states_criteria(path: Path) -> None:
 @pytest.mark.parametrize("path", FILES, ids=[f.stem for f in FILES])
 def test_scenario_file_runs_and_passes(asan_firmware: Path, tmp_path: Path, path: Path) -> None:
     sc = load_scenario(path)
-    n_joints = len(load_profile(sc.profile).joints)  # the sanitizer build for the device's joints
-    firmware = asan_firmware if n_joints == 2 else build_firmware("host-asan", n_joints=n_joints)
+    spec = DeviceSpec(*device_spec(load_profile(sc.profile)))  # the sanitizer build for the device
+    firmware = asan_firmware if spec == DeviceSpec(2) else build_firmware("host-asan", n_joints=spec)
     res = Run(sc, tmp_path, firmware=firmware).execute()
     assert res.error is None, res.error
     assert res.ticks == sc.ticks
