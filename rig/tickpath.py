@@ -325,13 +325,14 @@ class TickPath(Answers):
                       "    q = plant.q\n"
                       f"    return q, plant.dq, {currents}, sample(q), status_bits()\n")
         if isinstance(device, TorqueDevice):  # the D/A counts and servo-on lines through the drives
-            ns["dev_actuate"], ns["volts"] = device.actuate, device.dac.volts
+            # the record's voltage: Dac.volts's arithmetic inlined (a COMMAND.dac is 12 bits: in range)
+            ns["dev_actuate"], ns["LO"], ns["VPC"] = device.actuate, device.dac.lo, device.dac.volts_per_count
             dacs = "".join(f"fw[{duty0 + j}], " for j in js)
             enables = "".join(f"fw[{enable0 + j}] == 1, " for j in js)
             act = ("def actuate(dq):\n"
                    f"    tau = dev_actuate(({dacs}), ({enables}), dq)\n"
                    "    plant_step(tau)\n"
-                   f"    return ({''.join(f'volts(fw[{duty0 + j}]), ' for j in js)}), tau\n")
+                   f"    return ({''.join(f'LO + fw[{duty0 + j}] * VPC, ' for j in js)}), tau\n")
         else:
             act = ("def actuate(dq):\n"
                    + "".join(f"    v{j}, c{j} = output{j}(fw[{duty0 + j}], fw[{enable0 + j}] == 1)\n"
