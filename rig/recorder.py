@@ -108,8 +108,11 @@ def tick_fields(n_joints: int, torque: bool = False, n_adc: int | None = None) -
     current sensor); ``n_adc``: the SENSOR's raw values after tick and status (default 2n)."""
     n = _check_joints(n_joints)
     out = [(name, t, n if c == "n" else 2 * n if c == "2n" else int(c)) for name, t, c in _TEMPLATE]
-    if torque:  # COMMAND.faults has 3N + 7 bits with the dead-man's (docs/protocol.md)
+    # COMMAND.faults has max(14, 6 + 3N) bits on a pwm device, 3N + 7 with the dead-man's
+    # (docs/protocol.md): past 16 bits (four joints and more, any torque device) it is a uint32
+    if torque or 6 + 3 * n > 16:
         out = [(name, "uint32", c) if name == "fw_faults" else (name, t, c) for name, t, c in out]
+    if torque:
         out = [("dac", "uint16", n) if name == "duty" else (name, t, c) for name, t, c in out]
     if n_adc is not None:
         out = [(name, t, n_adc) if name == "adc" else (name, t, c) for name, t, c in out]

@@ -388,3 +388,30 @@ def test_a_criterion_on_a_joint_the_record_lacks_fails_saying_so(tmp_path: Path)
         got = parse_criterion(table, 0, faults, 3).evaluate(tk, [0.1], TICKS / RATE)
         assert not got["passed"] and got["value"] is None
         assert got["why"] == "unknown signal 'q3': the device has 1 joint: its q signal is q1"
+
+
+@pytest.mark.parametrize("n", [4, 7, 8])
+def test_a_wide_fault_word_fits_the_record(n: int) -> None:
+    """COMMAND.faults has max(14, 6 + 3N) bits for N pwm joints (docs/protocol.md): from four
+    joints on, its JOINT_LIMIT and INTERACTION bits are past bit 15, and the record keeps them."""
+    from firmware_link.catalogue import catalogue_for_joints
+    from rig.recorder import tick_layout
+
+    command = catalogue_for_joints(n)["COMMAND"]
+    bits = command.signals[command.index["faults"]].length
+    lay = tick_layout(n)
+    values = [0] * len(lay.fields)
+    names = [name for name, _, _ in lay.fields]
+    flat: list[object] = []
+    for (name, t, c), v in zip(lay.fields, values, strict=True):
+        top = (1 << bits) - 1 if name == "fw_faults" else 0
+        flat.extend([float(v) if t == "float64" else top] * c)
+    rec = np.frombuffer(lay.struct.pack(*flat), dtype=lay.dtype)
+    assert int(rec["fw_faults"][0]) == (1 << bits) - 1 and "fw_faults" in names
+
+
+def test_the_orthosis_fault_word_stays_16_bits() -> None:
+    from rig.recorder import tick_layout
+
+    assert {name: t for name, t, _ in tick_layout(2).fields}["fw_faults"] == "uint16"
+    assert {name: t for name, t, _ in tick_layout(3).fields}["fw_faults"] == "uint16"
