@@ -120,6 +120,10 @@ def _rss_kib() -> int:
     return 0
 
 
+#: the exoskeleton's scenario the bench times
+EXO_SCENARIO = "exo_shoulder_rotation"
+
+
 def _lockstep_rtf(
     sc: Any, firmware: str | None, tmp: Path, name: str, progress: Any = None, link: str = "pty"
 ) -> tuple[float, Any]:
@@ -337,6 +341,12 @@ def run_bench(
             crtf, _ = _lockstep_rtf(sc, firmware, tmp_p, "can", link="can")
             extra["can_real_time_factor"] = crtf
             extra["can_speedup"] = crtf / (1e6 * dt / loop_us)
+        # the 7-joint exoskeleton of [FSMC-exo] (docs/exoskeleton.md): its lockstep loop on the
+        # tier asked for, and in process
+        exo = load_scenario(EXO_SCENARIO)
+        exo.duration = min(seconds, exo.duration)
+        extra["exo_real_time_factor"], _ = _lockstep_rtf(exo, firmware, tmp_p, "exo")
+        extra["exo_inproc_real_time_factor"], _ = _lockstep_rtf(exo, "inproc", tmp_p, "exo-inproc")
         rtf10, _ = _lockstep_rtf(sc10, firmware, tmp_p, "period10")
         extra["real_time_factor_10ms"] = rtf10
         extra["period_10ms_speedup"] = rtf10 / (1e6 * dt / loop_us)
@@ -454,6 +464,12 @@ def write_performance_doc(r: dict[str, Any], path: Path) -> None:
             f"- CAN (`--link can`: SLCAN on a pty, read a pty-full at a time): "
             f"{r['can_real_time_factor']:.1f}× real time, **{r['can_speedup']:.2f}×** the serial loop "
             "(goal ≥ 8× real time)."
+        )
+    if "exo_real_time_factor" in r:
+        lines.append(
+            f"- The 7-joint exoskeleton (`{EXO_SCENARIO}`, docs/exoskeleton.md): "
+            f"{r['exo_real_time_factor']:.1f}× real time over the pty, "
+            f"{r['exo_inproc_real_time_factor']:.1f}× in process (goals ≥ 10× and ≥ 20×)."
         )
     if "real_time_factor_10ms" in r:
         lines.append(

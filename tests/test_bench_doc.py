@@ -55,3 +55,14 @@ def test_the_pacer_floor_measures_the_deadlines_it_is_given() -> None:
     fl = pacer_floor(0.2, fifo=False)
     assert fl["scheduler"] == "default" and fl["spin_us"] == 300.0
     assert fl["lateness_us_p50"] is not None and 0 <= fl["lateness_us_p50"] < 1000
+
+
+def test_the_doc_gives_the_exoskeletons_speed(tmp_path: Path) -> None:
+    doc = tmp_path / "performance.md"
+    r = _result()
+    write_performance_doc(r, doc)
+    assert "exoskeleton" not in doc.read_text()  # no run, no line
+    r.update(exo_real_time_factor=5.25, exo_inproc_real_time_factor=7.75)
+    write_performance_doc(r, doc)
+    assert ("The 7-joint exoskeleton (`exo_shoulder_rotation`, docs/exoskeleton.md): 5.2× real time "
+            "over the pty, 7.8× in process") in doc.read_text()
