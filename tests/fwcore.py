@@ -12,6 +12,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from firmware_link.framing import encode_frame
 from rig.processes import build_firmware
 
 F2 = ctypes.c_float * 2
@@ -354,3 +355,35 @@ def build_device(spec: object, variant: str = "host") -> Path:
     if spec.plain:  # type: ignore[attr-defined]
         return FIRMWARE_DIR / "build" / (variant if spec.n_joints == 2 else f"{variant}-nj{spec.n_joints}")  # type: ignore[attr-defined]
     return FIRMWARE_DIR / "build" / f"{variant}-{spec.tag}"  # type: ignore[attr-defined]
+
+
+class DeviceCore:
+    """A device's firmware core through ctypes (its build_device library), fed framed messages
+    of its catalogue: ``send`` one message and get back what the core sent, ``configure`` the
+    handshake with the given PARAMs."""
+
+    def __init__(self, spec: object, telemetry_level: int = 0) -> None:
+        from firmware_link.catalogue import catalogue_for
+
+        build = build_device(spec)
+        self.spec = spec
+        self.cat = catalogue_for(spec)  # type: ignore[arg-type]
+        self.fw = Firmware(ctypes.CDLL(str(build / "libfwcore.so")), nj_core(build))
+        self.telemetry_level = telemetry_level
+
+    def send(self, name: str, values: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
+        self.fw.sent.clear()
+        self.fw.feed(encode_frame(self.cat[name].frame_id, self.cat.encode_physical(name, values)))
+        return [(self.cat.by_id[i].name, self.cat.decode_physical(i, p)) for i, p in self.fw.sent]
+
+    def configure(self, params: dict[str, float]) -> dict[str, float]:
+        ids = self.cat.choices("PARAM", "param_id")
+        (ident,) = self.send("HELLO", {"protocol_version": 2, "tick_rate_hz": 1000, "pacing": 0})
+        assert ident[0] == "IDENT"
+        for name, value in params.items():
+            assert self.send("PARAM", {"param_id": ids[name], "value": value}) == []
+        (ack,) = self.send("CONFIG", {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50,
+                                      "bad_frame_limit": 10, "n_waypoints": 0, "n_params": len(params),
+                                      "start": 1, "telemetry_level": self.telemetry_level})
+        assert ack[0] == "CONFIG_ACK"
+        return ack[1]

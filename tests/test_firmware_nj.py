@@ -4,7 +4,6 @@ through ctypes, and no hand-written core file that names a joint count."""
 
 from __future__ import annotations
 
-import ctypes
 import re
 from pathlib import Path
 
@@ -12,9 +11,9 @@ import pytest
 
 from firmware_link.catalogue import catalogue_for_joints
 from firmware_link.codegen import make_tree
-from firmware_link.devicecat import JOINT_PARAMS, fault_names
+from firmware_link.devicecat import JOINT_PARAMS, DeviceSpec, fault_names
 from firmware_link.framing import encode_frame
-from tests.fwcore import CORE_DIR, Firmware, build_nj, nj_core
+from tests.fwcore import CORE_DIR, DeviceCore, build_nj, nj_core
 
 pytestmark = pytest.mark.firmware
 
@@ -49,36 +48,17 @@ def test_no_hand_written_core_file_names_a_joint_count() -> None:
     assert not hits, "\n".join(hits)
 
 
-class Core3:
+class Core3(DeviceCore):
     """The 3-joint core through ctypes, fed framed messages of the 3-joint catalogue."""
 
     def __init__(self) -> None:
-        build = build_nj(3)
-        self.cat = catalogue_for_joints(3)
-        self.fw = Firmware(ctypes.CDLL(str(build / "libfwcore.so")), nj_core(build))
-
-    def send(self, name: str, values: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
-        self.fw.sent.clear()
-        self.fw.feed(encode_frame(self.cat[name].frame_id, self.cat.encode_physical(name, values)))
-        return [(self.cat.by_id[i].name, self.cat.decode_physical(i, p)) for i, p in self.fw.sent]
+        super().__init__(DeviceSpec(3), telemetry_level=1)
 
     def sensor(self, tick: int, pots: list[int], curs: list[int]) -> list[tuple[str, dict[str, float]]]:
         self.fw.sent.clear()
         codec = self.cat["SENSOR"]
         self.fw.feed(encode_frame(codec.frame_id, codec.encode(tick & 0xFFF, 0, *pots, *curs)))
         return [(self.cat.by_id[i].name, self.cat.decode_physical(i, p)) for i, p in self.fw.sent]
-
-    def configure(self, params: dict[str, float]) -> dict[str, float]:
-        ids = self.cat.choices("PARAM", "param_id")
-        (ident,) = self.send("HELLO", {"protocol_version": 2, "tick_rate_hz": 1000, "pacing": 0})
-        assert ident[0] == "IDENT"
-        for name, value in params.items():
-            assert self.send("PARAM", {"param_id": ids[name], "value": value}) == []
-        (ack,) = self.send("CONFIG", {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50,
-                                      "bad_frame_limit": 10, "n_waypoints": 0, "n_params": len(params),
-                                      "start": 1, "telemetry_level": 1})
-        assert ack[0] == "CONFIG_ACK"
-        return ack[1]
 
 
 def test_the_3_joint_core_takes_joint_3s_parameters_and_refuses_a_4th_joints() -> None:

@@ -6,7 +6,6 @@ SR-6 on the measured force, SR-1 on joint 7's pot; and a mixed device (a pwm and
 
 from __future__ import annotations
 
-import ctypes
 import math
 import re
 
@@ -24,7 +23,7 @@ from firmware_link.devicecat import (
 )
 from firmware_link.errors import LinkError
 from firmware_link.framing import encode_frame
-from tests.fwcore import FIRMWARE_DIR, Firmware, build_device, nj_core
+from tests.fwcore import FIRMWARE_DIR, DeviceCore, build_device, nj_core
 from tests.protocol_doc import accepts, extra_param_table, probes
 
 #: the exoskeleton's spec (virtual_device/profiles/upper_limb_exoskeleton.toml: shoulder and elbow
@@ -131,35 +130,15 @@ def test_the_exoskeletons_firmware_builds_warning_free(variant: str) -> None:
     assert "FW_DRIVE_TORQUE_MASK" not in orthosis and "#define FW_NJ 2\n" in orthosis
 
 
-class Core:
+class Core(DeviceCore):
     """A device's core through ctypes, fed framed messages of its catalogue."""
 
     def __init__(self, spec: DeviceSpec) -> None:
-        build = build_device(spec)
-        self.spec = spec
-        self.cat = catalogue_for(spec)
-        self.fw = Firmware(ctypes.CDLL(str(build / "libfwcore.so")), nj_core(build))
+        super().__init__(spec)
         self.faults = fault_names(spec)
 
     def bit(self, name: str) -> int:
         return 1 << self.faults.index(name)
-
-    def send(self, name: str, values: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
-        self.fw.sent.clear()
-        self.fw.feed(encode_frame(self.cat[name].frame_id, self.cat.encode_physical(name, values)))
-        return [(self.cat.by_id[i].name, self.cat.decode_physical(i, p)) for i, p in self.fw.sent]
-
-    def configure(self, params: dict[str, float]) -> dict[str, float]:
-        ids = self.cat.choices("PARAM", "param_id")
-        (ident,) = self.send("HELLO", {"protocol_version": 2, "tick_rate_hz": 1000, "pacing": 0})
-        assert ident[0] == "IDENT"
-        for name, value in params.items():
-            assert self.send("PARAM", {"param_id": ids[name], "value": value}) == []
-        (ack,) = self.send("CONFIG", {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50,
-                                      "bad_frame_limit": 10, "n_waypoints": 0, "n_params": len(params),
-                                      "start": 1, "telemetry_level": 0})
-        assert ack[0] == "CONFIG_ACK"
-        return ack[1]
 
     def sensor(self, tick: int, pots: list[int], curs: list[int] | None = None, ft: list[int] | None = None,
                deadman: int = 1, status: int = 0) -> dict[str, float]:
