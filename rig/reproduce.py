@@ -8,7 +8,9 @@ Three comparisons, each at the paper board's 10 ms control period and at 1 ms:
 - [GV2019] Fig. 8-9: a gradual and a fast patient push, held 5 s, released:
   adaptive SMC with the impedance part (hold; and yield) vs without it;
 - [FSMC-exo] eq. 21: the sinusoid on q1 scaled by 1/3, PID (the paper's
-  8.5, 3.8, 1.2 and tuned for this plant) vs fuzzy SMC.
+  8.5, 3.8, 1.2 and tuned for this plant) vs fuzzy SMC (the orthosis stand-in);
+- [FSMC-exo] eq. 21 at full scale on the exoskeleton's shoulder rotation (q3), the
+  paper's PID vs the paper's fuzzy SMC, at 1 ms only (cases ``exo_*``).
 
 Every run is a lockstep closed loop against the native firmware; all
 numbers in docs/reproduction.md come from the run that wrote it, and every
@@ -44,6 +46,9 @@ PERIODS = (10, 1)
 PUSH_WINDOW = (2.0, 9.1)  # s: from the push's start to the end of its release
 FSMC_EXO_END = 15.0
 FSMC_EXO_PAPER = {"PID": 11.42, "FSMC": 4.15}
+#: the exoskeleton's joint under test: q3, shoulder internal/external rotation ([FSMC-exo] eq. 21)
+EXO_JOINT = 2
+EXO_PERIOD_MS = 1
 #: the papers' firmware has no overcurrent (SR-2) or interaction-torque (SR-6) supervisor:
 #: off here, so that the controllers themselves are compared (docs/safety.md has them on)
 NO_SUPERVISORS = {"INTERACTION_LIMIT_NM": 100.0, "OVERCURRENT_A": 100.0}
@@ -60,6 +65,11 @@ class Case:
     params: dict[str, float] = field(default_factory=dict)
     label: str = ""
     differentiator: str = "fd"
+    #: keep the scenario's own [controller] params under the case's (the exo scenarios' departures
+    #: from the paper's gains on the held joints); the orthosis cases replace them
+    scenario_params: bool = False
+    #: the joint the tracking error is computed on
+    joint: int = 0
 
 
 def cases() -> list[Case]:
@@ -88,16 +98,23 @@ def cases() -> list[Case]:
                                   ("FSMC", "tuned", "fsmc")):
             out.append(Case(f"fsmc_exo_{name}_{per}ms", "fsmc_exo", "fsmc_exo_sinusoid", ctl, preset, per,
                             label=f"{ctl} ({preset})"))
+    # [FSMC-exo] eq. 21 at full scale on the exoskeleton: the paper's PID (8.5, 3.8, 1.2) and its
+    # fuzzy SMC, each with the departures on the held joints its scenario states, 1 ms only
+    for ctl, preset, name, scenario in (("PID", "fsmc_exo", "pid", "exo_shoulder_rotation"),
+                                        ("FSMC", "paper", "fsmc", "exo_shoulder_rotation_fsmc")):
+        out.append(Case(f"exo_{name}_{EXO_PERIOD_MS}ms", "exo", scenario, ctl, preset, EXO_PERIOD_MS,
+                        label=f"{ctl} ({preset})", scenario_params=True, joint=EXO_JOINT))
     return out
 
 
-def fsmc_exo_error_pct(log: Log, end: float = FSMC_EXO_END) -> float:
+def fsmc_exo_error_pct(log: Log, end: float = FSMC_EXO_END, joint: int = 0) -> float:
     """[FSMC-exo]'s average tracking error, interpreted (docs/controllers.md) as
-    100 mean|e| / max|theta_d| on q1 over [0, end]."""
+    100 mean|e| / max|theta_d| on the joint ``joint`` (q1 on the orthosis, q3 shoulder rotation
+    on the exoskeleton) over [0, end]."""
     t = log.ticks
     sel = t["t"] <= end
-    e = np.abs(t["q"][sel, 0] - t["q_ref"][sel, 0])
-    return float(100.0 * e.mean() / np.abs(t["q_ref"][sel, 0]).max())
+    e = np.abs(t["q"][sel, joint] - t["q_ref"][sel, joint])
+    return float(100.0 * e.mean() / np.abs(t["q_ref"][sel, joint]).max())
 
 
 def run_case(case: Case, out_dir: Path, firmware: str | None,
@@ -105,7 +122,8 @@ def run_case(case: Case, out_dir: Path, firmware: str | None,
     sc = load_scenario(case.scenario)
     sc.controller.name = case.controller
     sc.controller.preset = case.preset
-    sc.controller.params = {**NO_SUPERVISORS, **case.params}
+    own = dict(sc.controller.params) if case.scenario_params else {}
+    sc.controller.params = {**NO_SUPERVISORS, **own, **case.params}
     sc.controller.differentiator = case.differentiator
     sc.firmware.control_period_ms = case.period_ms
     res = Run(sc, out_dir / case.name, firmware=firmware, link=link).execute()
@@ -123,8 +141,8 @@ def run_case(case: Case, out_dir: Path, firmware: str | None,
         "chattering_hf_fraction": m["chattering_hf_fraction"],
         "peak_interaction_nm": None,
     }
-    if case.group == "fsmc_exo":
-        row["tracking_error_pct"] = fsmc_exo_error_pct(log)
+    if case.group in ("fsmc_exo", "exo"):
+        row["tracking_error_pct"] = fsmc_exo_error_pct(log, joint=case.joint)
     if case.group.startswith("fig8"):
         win = (t["t"] >= PUSH_WINDOW[0]) & (t["t"] <= PUSH_WINDOW[1])
         row["peak_interaction_nm"] = float(np.abs(t["tau_ext"][win, 0]).max())
@@ -218,6 +236,27 @@ def _fig_fsmc_exo(rows: list[dict[str, Any]], logs: dict[str, Log], per: int, fi
     return _save(fig, figdir / f"fsmc_exo_{per}ms.png")
 
 
+def _fig_exo(rows: list[dict[str, Any]], logs: dict[str, Log], figdir: Path) -> Path:
+    sel = [r for r in rows if r["group"] == "exo"]
+    j = EXO_JOINT
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    t0 = logs[sel[0]["name"]].ticks
+    axes[0].plot(t0["t"], np.degrees(t0["q_ref"][:, j]), "k--", lw=1, label="theta_d (eq. 21)")
+    for r in sel:
+        t = logs[r["name"]].ticks
+        axes[0].plot(t["t"], np.degrees(t["q"][:, j]), lw=0.9, label=r["label"])
+        axes[1].plot(t["t"], np.degrees(t["q_ref"][:, j] - t["q"][:, j]), lw=0.8, label=r["label"])
+    axes[0].set_ylabel(f"q{j + 1} shoulder rotation (deg)")
+    axes[1].set_ylabel("e = theta_d - theta (deg)")
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"[FSMC-exo] eq. 21 on the exoskeleton's shoulder rotation: PID vs fuzzy SMC, "
+                 f"{EXO_PERIOD_MS} ms")
+    return _save(fig, figdir / f"exo_shoulder_rotation_{EXO_PERIOD_MS}ms.png")
+
+
 def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -235,7 +274,7 @@ W_HANDOVER = 0.05
 #: asserted against the papers' baselines; the comparisons with a PID tuned for this plant are
 #: findings (at 10 ms the tuned PID tracks better than the fuzzy SMC here)
 ASSERTED = ("fig5_chatter_smc", "fig8_stops_forcing", "fig8_hands_over", "fig8_resumes",
-            "fsmc_exo_track_paper_pid")
+            "fsmc_exo_track_paper_pid", "exo_track_paper_pid")
 
 
 @dataclass
@@ -329,6 +368,18 @@ def compute_claims(rows: list[dict[str, Any]]) -> list[Claim]:
                                  f"the fuzzy SMC chatters visibly less than {name}",
                                  fs["chattering_tv"] < base["chattering_tv"],
                                  f"TV {fs['chattering_tv']:.1f}/s against {base['chattering_tv']:.1f}/s"))
+    r = _pick(rows, "exo", EXO_PERIOD_MS)
+    if {"PID (fsmc_exo)", "FSMC (paper)"} <= set(r):
+        sec, paper = f"exo_{EXO_PERIOD_MS}", "[FSMC-exo]"
+        fe, pe = r["FSMC (paper)"]["tracking_error_pct"], r["PID (fsmc_exo)"]["tracking_error_pct"]
+        pf, pp = FSMC_EXO_PAPER["FSMC"], FSMC_EXO_PAPER["PID"]
+        out.append(Claim("exo_track_paper_pid", sec, paper,
+                         "on the exoskeleton the fuzzy SMC tracks shoulder rotation better than the paper's PID",
+                         fe < pe, f"{fe:.2f} % against {pe:.2f} %; the paper: {pf:.2f} % against {pp:.2f} %"))
+        out.append(Claim("exo_ratio_paper", sec, paper,
+                         "the fuzzy SMC cuts PID's tracking error by at least the paper's factor",
+                         fe / pe <= pf / pp,
+                         f"fuzzy SMC / PID {fe / pe:.2f} against the paper's {pf / pp:.2f}"))
     return out
 
 
@@ -375,6 +426,58 @@ def _gains_section(a: Any, rows: list[dict[str, Any]], cal: dict[str, float]) ->
     for ctl, preset in used:
         params = ", ".join(f"{k} = {v:g}" for k, v in PRESETS[ctl][preset].items())
         a(f"| {ctl} | {preset} | {params} |")
+
+
+def _exo_section(a: Any, rows: list[dict[str, Any]], claims: list[Claim], rel: dict[str, str]) -> None:
+    sel = [r for r in rows if r["group"] == "exo"]
+    if not sel:
+        return
+    j = EXO_JOINT
+    byname = {c.name: c for c in cases()}
+    a("")
+    a(f"## [FSMC-exo] eq. 21 on the exoskeleton: shoulder rotation, {EXO_PERIOD_MS} ms")
+    a("")
+    a("The paper's experiment on the 7-joint upper-limb exoskeleton (docs/exoskeleton.md, profile")
+    a("`upper_limb_exoskeleton`): eq. 21 at full scale on shoulder internal/external rotation (q3),")
+    a("45° at 0.25 Hz, 60° at 0.5 Hz and 30° at 1 Hz over 0–15 s, the other joints holding the")
+    a("starting pose (15° abduction, elbow flexed 90°). `exo_pid_*` is the paper's PID (preset")
+    a("`fsmc_exo`), `exo_fsmc_*` the paper's fuzzy SMC (preset `paper`), both at the 1 ms period only.")
+    a(f"Tracking error as in the orthosis's [FSMC-exo] sections: 100·mean|e| / max|θ_d| on q{j + 1}")
+    a(f"over 0–{FSMC_EXO_END:g} s (`fsmc_exo_error_pct`, joint {j + 1}).")
+    a("")
+    a(f"| case | controller | preset | tracking error q{j + 1} (%) | paper (%) | RMSE q{j + 1} (°) "
+      f"| max \\|e\\| q{j + 1} (°) | TV (1/s) | energy (J) |")
+    a("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in sel:
+        a(f"| {r['name']} | {r['controller']} | {r['preset']} | {_f(r['tracking_error_pct'], 2)} | "
+          f"{_f(FSMC_EXO_PAPER[r['controller']], 2)} | {_f(r['rmse_deg'][j])} | {_f(r['max_err_deg'][j])} | "
+          f"{_f(r['chattering_tv'], 1)} | {_f(r['energy'], 2)} |")
+    a("")
+    _claim_lines(a, claims, f"exo_{EXO_PERIOD_MS}")
+    a("")
+    a("**Departures from the paper's gains**, on the held joints only (the tested joint q3 runs the")
+    a("paper's gains), as the scenarios state in their comments:")
+    a("")
+    for r in sel:
+        case = byname.get(r["name"])
+        if case is None:
+            continue
+        own = load_scenario(case.scenario).controller.params
+        given = ", ".join(f"{k} = {v:g}" for k, v in own.items()) or "none"
+        a(f"- `{r['name']}` (scenarios/{case.scenario}.toml): {given}.")
+    a("")
+    a("The PID's 1.2 N·m·s/rad of D on forearm pronation's 1.4 g·m² rings, and on the wrists' 1 g·m²")
+    a("behind the BLDC driver's 2 ms lag it chatters; the fuzzy SMC's equivalent control and hitting")
+    a("term scale with the firmware's nominal inertia, which on the light forearm and wrist joints")
+    a("leaves less than the hand's unbalanced torque, so that with the paper's gains the wrist sags")
+    a("to its soft limit and SR-5 trips (the scenario files give the measurements).")
+    a("")
+    a("**The orthosis stand-in is kept.** The `fsmc_exo_*` cases above rerun [FSMC-exo]'s comparison")
+    a("on the orthosis (eq. 21 scaled by 1/3 on q1): they are the orthosis's own firmware/plant")
+    a("comparison of the two controllers, at both control periods and against a PID tuned for that")
+    a("plant, which these exoskeleton cases do not replace.")
+    a("")
+    a(f"![[FSMC-exo] on the exoskeleton, {EXO_PERIOD_MS} ms]({rel[f'exo_{EXO_PERIOD_MS}']})")
 
 
 def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path) -> list[Claim]:
@@ -505,6 +608,7 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
         _claim_lines(a, claims, f"fsmc_exo_{per}")
         a("")
         a(f"![[FSMC-exo], {per} ms]({rel[f'fsmc_exo_{per}']})")
+    _exo_section(a, rows, claims, rel)
     a("")
     docstamp.write(path, "\n".join(lines) + "\n", "rig.reproduce")
     return claims
@@ -536,6 +640,8 @@ def reproduce(out_dir: Path, doc: Path = DOC, firmware: str | None = None, only:
                 figs[f"fig8_{push}_{per}"] = _fig_fig8(rows, logs, f"fig8_{push}", per, figdir)
         if any(r["group"] == "fsmc_exo" and r["period_ms"] == per for r in rows):
             figs[f"fsmc_exo_{per}"] = _fig_fsmc_exo(rows, logs, per, figdir)
+    if any(r["group"] == "exo" for r in rows):
+        figs[f"exo_{EXO_PERIOD_MS}"] = _fig_exo(rows, logs, figdir)
     claims = write_document(rows, figs, doc)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "reproduction.json").write_text(json.dumps(as_json(rows, claims), indent=2))
