@@ -372,14 +372,15 @@ def compute_claims(rows: list[dict[str, Any]]) -> list[Claim]:
     if {"PID (fsmc_exo)", "FSMC (paper)"} <= set(r):
         sec, paper = f"exo_{EXO_PERIOD_MS}", "[FSMC-exo]"
         fe, pe = r["FSMC (paper)"]["tracking_error_pct"], r["PID (fsmc_exo)"]["tracking_error_pct"]
-        pf, pp = FSMC_EXO_PAPER["FSMC"], FSMC_EXO_PAPER["PID"]
+        kf, kp = FSMC_EXO_PAPER["FSMC"], FSMC_EXO_PAPER["PID"]
         out.append(Claim("exo_track_paper_pid", sec, paper,
-                         "on the exoskeleton the fuzzy SMC tracks shoulder rotation better than the paper's PID",
-                         fe < pe, f"{fe:.2f} % against {pe:.2f} %; the paper: {pf:.2f} % against {pp:.2f} %"))
+                         "on the exoskeleton the fuzzy SMC tracks shoulder rotation better than the "
+                         "paper's PID",
+                         fe < pe, f"{fe:.2f} % against {pe:.2f} %; the paper: {kf:.2f} % against {kp:.2f} %"))
         out.append(Claim("exo_ratio_paper", sec, paper,
                          "the fuzzy SMC cuts PID's tracking error by at least the paper's factor",
-                         fe / pe <= pf / pp,
-                         f"fuzzy SMC / PID {fe / pe:.2f} against the paper's {pf / pp:.2f}"))
+                         fe / pe <= kf / kp,
+                         f"fuzzy SMC / PID {fe / pe:.2f} against the paper's {kf / kp:.2f}"))
     return out
 
 

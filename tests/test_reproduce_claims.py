@@ -6,10 +6,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from rig import reproduce
 from rig.cli import main
+from rig.loop import Run
+from rig.scenario import load_scenario
 
 
 def fsmc_exo_rows(fsmc_tv: float, fsmc_err: float) -> list[dict[str, Any]]:
@@ -62,3 +65,63 @@ def test_a_case_pattern_that_matches_nothing_is_a_clear_error(tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["reproduce", "--cases", "nothing_*", "--out", str(tmp_path)]) == 2
     assert "--cases 'nothing_*' matches no case" in capsys.readouterr().err
+
+
+def test_the_exo_cases_exist_on_shoulder_rotation_at_1ms() -> None:
+    exo = {c.name: c for c in reproduce.cases() if c.name.startswith("exo_")}
+    assert set(exo) == {"exo_pid_1ms", "exo_fsmc_1ms"}
+    assert {(c.controller, c.preset) for c in exo.values()} == {("PID", "fsmc_exo"), ("FSMC", "paper")}
+    assert all(c.period_ms == 1 and c.joint == 2 and c.scenario_params for c in exo.values())
+    assert {c.scenario for c in exo.values()} == {"exo_shoulder_rotation", "exo_shoulder_rotation_fsmc"}
+
+
+def exo_rows(fsmc_err: float, pid_err: float = 4.88) -> list[dict[str, Any]]:
+    def row(name: str, controller: str, preset: str, err: float) -> dict[str, Any]:
+        return {"name": name, "group": "exo", "controller": controller, "preset": preset, "period_ms": 1,
+                "label": f"{controller} ({preset})", "rmse_deg": [0.0] * 7, "max_err_deg": [0.0] * 7,
+                "tracking_error_pct": err, "energy": 1.0, "chattering_tv": 1.0,
+                "chattering_hf_fraction": [0.0] * 7, "peak_interaction_nm": None}
+    return [row("exo_pid_1ms", "PID", "fsmc_exo", pid_err), row("exo_fsmc_1ms", "FSMC", "paper", fsmc_err)]
+
+
+def test_the_exo_claims_are_computed_from_the_numbers() -> None:
+    c = by_key(reproduce.compute_claims(exo_rows(fsmc_err=3.22)))
+    assert c["exo_track_paper_pid"].holds and c["exo_track_paper_pid"].asserted
+    assert "3.22 % against 4.88 %; the paper: 4.15 % against 11.42 %" in c["exo_track_paper_pid"].numbers
+    assert not c["exo_ratio_paper"].holds and not c["exo_ratio_paper"].asserted  # 0.66 > 0.36
+    assert c["exo_ratio_paper"].section == "exo_1"
+    assert by_key(reproduce.compute_claims(exo_rows(fsmc_err=1.5)))["exo_ratio_paper"].holds
+    worst = reproduce.compute_claims(exo_rows(fsmc_err=5.0))
+    assert [x.key for x in reproduce.failed_assertions(worst)] == ["exo_track_paper_pid"]
+
+
+@pytest.mark.firmware
+def test_the_exo_rows_carry_the_tracking_error_on_q3(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each exo case runs (2 s of the scenario, in process) and its row's tracking_error_pct is
+    fsmc_exo_error_pct on q3: q1 is held at 0 there, so the q1 definition would divide by 0."""
+    load = load_scenario
+
+    def short(name: str):  # type: ignore[no-untyped-def]
+        sc = load(name)
+        sc.duration = 2.0
+        return sc
+
+    seen: dict[str, dict[str, float]] = {}
+    run = Run
+
+    def spy(sc, *a, **k):  # type: ignore[no-untyped-def]
+        seen[sc.name] = dict(sc.controller.params)
+        return run(sc, *a, **k)
+
+    monkeypatch.setattr(reproduce, "load_scenario", short)
+    monkeypatch.setattr(reproduce, "Run", spy)
+    for case in (c for c in reproduce.cases() if c.name.startswith("exo_")):
+        row, log = reproduce.run_case(case, tmp_path, "inproc")
+        assert row["name"] == case.name and row["group"] == "exo"
+        err = row["tracking_error_pct"]
+        assert err is not None and 0.0 < err < 100.0
+        assert err == reproduce.fsmc_exo_error_pct(log, joint=2)
+        assert np.abs(log.ticks["q_ref"][:, 0]).max() == 0.0  # q1 is not the joint under test
+        # the scenario's own held-joint gains are kept under the supervisors' switch-off
+        own = load(case.scenario).controller.params
+        assert own and seen[case.scenario] == {**reproduce.NO_SUPERVISORS, **own}
