@@ -116,3 +116,17 @@ def test_rig_run_writes_summary_log_and_figures_for_7_joints(
     assert "RMSE q1..q7" in out and "figures              angles.png, dac.png, torques.png, adc.png" in out
     for name in ("run.mcap", "angles.png", "dac.png", "torques.png", "adc.png"):
         assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_the_hil_api_on_the_exoskeleton(tmp_path: Path) -> None:
+    """The pytest plugin's `hil` runs the exoskeleton as it runs the orthosis: faults by name,
+    event assertions, signals of its seven joints."""
+    from rig.hil import Hil, HilUsageError
+
+    h = Hil(tmp_path, firmware="inproc")
+    r = h.run("exo_shoulder_rotation", duration=1.0, faults=["pot7:open@0.5s"])
+    assert r.expect("fw_state == SAFE", after="fault 0", within="5ms") <= 0.505
+    r.assert_max("|e3|", 5.0, window="0s-0.49s")
+    r.assert_max("|q7|", 90.0)
+    with pytest.raises(HilUsageError, match="q8"):
+        r.assert_max("|q8|", 1.0)
