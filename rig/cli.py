@@ -262,14 +262,46 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_verify_safety(args: argparse.Namespace) -> int:
-    from rig.safety import DOC, as_json, format_table, verify, write_document
+    from rig.safety import (
+        DOC,
+        EXO_DEVICE,
+        as_json,
+        format_table,
+        not_applicable,
+        requirements_for,
+        verify,
+        write_document,
+    )
 
+    try:
+        requirements_for(args.device)
+    except ValueError as err:
+        raise RigError(str(err)) from err
+    if args.device == EXO_DEVICE:
+        # one device: its requirements, its rows, nothing written
+        results = verify(Path(args.out), seed=args.seed, firmware=args.firmware, only=args.sr,
+                         progress=not args.json, link=args.link, device=args.device)
+        na = not_applicable(args.device)
+        print(json.dumps(as_json(results, na), indent=2) if args.json else format_table(results, na))
+        return 0 if all(r["passed"] for r in results) else 1
     results = verify(Path(args.out), seed=args.seed, firmware=args.firmware, only=args.sr,
                      progress=not args.json, link=args.link)
+    exo: list[dict[str, Any]] | None = None
     if args.sr is None and args.link == "pty":
-        write_document(results, Path(args.doc) if args.doc else DOC, seed=args.seed)
-    print(json.dumps(as_json(results), indent=2) if args.json else format_table(results))
-    return 0 if all(r["passed"] for r in results) else 1
+        # the document covers both devices: the exoskeleton on its own build (--exo-firmware)
+        exo = verify(Path(args.out) / EXO_DEVICE, seed=args.seed, firmware=args.exo_firmware,
+                     progress=not args.json, device=EXO_DEVICE)
+        write_document(results, Path(args.doc) if args.doc else DOC, seed=args.seed, exo_results=exo)
+    if args.json:
+        out = as_json(results)
+        if exo is not None:
+            out[EXO_DEVICE] = as_json(exo, not_applicable(EXO_DEVICE))
+        print(json.dumps(out, indent=2))
+    else:
+        print(format_table(results))
+        if exo is not None:
+            print(f"\n{EXO_DEVICE}:\n{format_table(exo, not_applicable(EXO_DEVICE))}")
+    return 0 if all(r["passed"] for r in results + (exo or [])) else 1
 
 
 def cmd_conform(args: argparse.Namespace) -> int:
@@ -473,6 +505,12 @@ def build_parser() -> argparse.ArgumentParser:
     vs.add_argument("--firmware", default=None)
     vs.add_argument("--link", default="pty", help="pty (default) or can (SR-7 is serial-only); "
                     "the document is written for pty")
+    vs.add_argument("--device", default=None,
+                    help="only this device's requirements, e.g. upper_limb_exoskeleton (the document "
+                         "is not written); default: the orthosis, and for the document the exoskeleton too")
+    vs.add_argument("--exo-firmware", default="native",
+                    help="the exoskeleton's firmware for the document's section (default native: its "
+                         "own build)")
     vs.add_argument("--json", action="store_true")
     vs.set_defaults(func=cmd_verify_safety)
 

@@ -87,9 +87,12 @@ class Requirement:
     #: (scenario, onset time, "below" or "at") -> None: sets the stimulus up
     setup: Callable[[Scenario, float, str], None]
     #: (ticks, the faults' onsets, onset time asked) -> Outcome
-    measure: Callable[[np.ndarray, list[float | None], float], Outcome]
+    measure: Callable[..., Outcome]
     after: float = 1.5  # s of run after the onset time
     notes: list[str] = field(default_factory=list)
+    scenario: str | Path = DEFAULT_SCENARIO  # the therapy the runs start from
+    #: the measure takes the level too: measure(ticks, onsets, t, "below" or "at")
+    level_aware: bool = False
 
 
 # -- measuring on the log --------------------------------------------------------
@@ -362,8 +365,225 @@ REQUIREMENTS = [
 ]
 
 
+
+# -- the exoskeleton ([FSMC-exo], docs/exoskeleton.md) ---------------------------------
+#
+# The same C core built for the torque class (docs/protocol.md "Torque drives, the F/T sensor and
+# the dead-man"): 7 pots, the handle's F/T sensor, the dead-man button, the servo drives' analog
+# torque references. Short runs of exo_shoulder_rotation, the hazard in its first second.
+
+EXO_DEVICE = "upper_limb_exoskeleton"
+EXO_SCENARIO = "exo_shoulder_rotation"
+EXO_JOINTS = 7
+#: the firmware's own POT_RAIL_MARGIN (firmware/core/fw.c's default): the exoskeleton's profile
+#: sends none at the handshake
+EXO_POT_RAIL_MARGIN = 8.0
+#: the SENSOR's ADC order on the exoskeleton: pot1..pot7, the F/T's six channels, the dead-man
+EXO_FT_CHANNELS = slice(EXO_JOINTS, EXO_JOINTS + 6)
+EXO_DEADMAN_CHANNEL = EXO_JOINTS + 6
+
+
+def exo_calibration() -> dict[str, float]:
+    """The exoskeleton's thresholds as its firmware gets them at the handshake (its profile)."""
+    from virtual_device import TorqueDevice
+
+    return TorqueDevice(load_profile(EXO_DEVICE), MS, 0).firmware_calibration()
+
+
+def _exo_fault(spec: str) -> Any:
+    return parse_fault(spec, n_joints=EXO_JOINTS)
+
+
+def _exo_sr1_setup(sc: Scenario, t: float, level: str) -> None:
+    n = 3 if level == "at" else 2  # FW_IMPLAUSIBLE_DEBOUNCE = 3 samples
+    sc.faults = [_exo_fault(_window_fault("pot7:open@{a}s-{b}s", t, n))]
+
+
+def _exo_sr1_measure(ticks: np.ndarray, onsets: list[float | None], t: float) -> Outcome:
+    k = _fault_onset_k(ticks, onsets)
+    m = EXO_POT_RAIL_MARGIN
+    pot7 = ticks["adc"][:, EXO_JOINTS - 1].astype(int)
+    bad = (pot7 <= m) | (pot7 >= 4095 - m)
+    n = _run_length(bad, k) if k is not None else 0
+    return _outcome(ticks, k, f"{n} consecutive pot7 samples within {m:g} counts of a rail")
+
+
+def _exo_sr4_setup(sc: Scenario, t: float, level: str) -> None:
+    n = _silence_ticks(sc) - (1 if level == "below" else 0)
+    sc.faults = [_exo_fault(_window_fault("link:burst@{a}s-{b}s", t, n))]
+
+
+def _exo_sr7_setup(sc: Scenario, t: float, level: str) -> None:
+    n = sc.firmware.bad_frame_limit - (1 if level == "below" else 0)
+    sc.faults = [_exo_fault(_window_fault("link:corrupt=1@{a}s-{b}s", t, n))]
+
+
+#: SR-6 on the exoskeleton: the force at the handle held this far below INTERACTION_LIMIT_N
+#: (8 F/T counts of 61 mN: the sensor's noise is about one count [E, measured in these runs])
+EXO_SR6_BELOW_MARGIN_N = 0.5
+EXO_SR6_RAMP_N_PER_S = 40.0  # the "at" run's ramp through the limit
+EXO_SR6_HOLD_S = 1.0
+
+
+def _exo_sr6_force(level: str) -> tuple[float, float]:
+    """(amplitude N, rise s) of the handle's push: below, ramped in 0.2 s to the limit less the
+    margin and held; at, ramped through the limit at EXO_SR6_RAMP_N_PER_S to 1.5 times it."""
+    lim = exo_calibration()["INTERACTION_LIMIT_N"]
+    if level == "below":
+        return lim - EXO_SR6_BELOW_MARGIN_N, 0.2
+    return 1.5 * lim, 1.5 * lim / EXO_SR6_RAMP_N_PER_S
+
+
+def _exo_sr6_setup(sc: Scenario, t: float, level: str) -> None:
+    # the subject pushes the handle (along the hand link's axis, at the F/T's origin: the handle)
+    # against an arm that holds: every joint locked from the start (a stuck device, the hazard
+    # SR-6 guards; a free arm under 40 N would swing into its soft limits, SR-5, first) and the
+    # therapy holding the start pose
+    q0 = [0.0, 15.0, 0.0, 90.0, 0.0, 0.0, 0.0]
+    sc.waypoints = [(0.0, *q0)]
+    sc.faults = [_exo_fault(f"joint{j}:locked@0s") for j in range(1, EXO_JOINTS + 1)]
+    amp, rise = _exo_sr6_force(level)
+    sc.fixtures = [FixtureConfig("patient_force", {
+        "profile": "ramp", "amplitude": amp, "rise": rise, "start": t, "direction": (0.0, 0.0, -1.0),
+        "attachment": _exo_handle(), "link": "hand"})]
+
+
+def _exo_handle() -> tuple[float, float, float]:
+    """The handle (the F/T sensor's origin) in the hand link's frame: the hand's CoM
+    (sim/exoskeleton.py ExoskeletonPlant)."""
+    from sim.exoskeleton import ExoModel
+
+    m = ExoModel.from_profile(load_profile(EXO_DEVICE))
+    return (0.0, 0.0, -float(m.links[-1].com))
+
+
+def _exo_true_force(ticks: np.ndarray, t: float, level: str) -> np.ndarray:
+    """The push's true magnitude at each tick (N): the fixture's ramp (sim/fixtures.py Waveform)."""
+    amp, rise = _exo_sr6_force(level)
+    return np.asarray(amp * np.clip((ticks["t"] - t) / rise, 0.0, 1.0), dtype=float)
+
+
+def _exo_measured_force(ticks: np.ndarray) -> np.ndarray:
+    cal = exo_calibration()
+    counts = ticks["adc"][:, EXO_FT_CHANNELS][:, :3].astype(float)
+    f = (counts - cal["FT_ZERO_COUNTS"]) * cal["FT_N_PER_COUNT"]
+    return np.asarray(np.sqrt((f * f).sum(axis=1)), dtype=float)
+
+
+def _exo_sr6_measure(ticks: np.ndarray, onsets: list[float | None], t: float, level: str) -> Outcome:
+    lim = exo_calibration()["INTERACTION_LIMIT_N"]
+    true = _exo_true_force(ticks, t, level)
+    seen = _exo_measured_force(ticks)
+    if level == "at":
+        k = _first(ticks, true > lim, t)
+        return _outcome(ticks, k, f"the true handle force through {lim:g} N at the onset "
+                                  f"({EXO_SR6_RAMP_N_PER_S:g} N/s), the F/T's norm at most "
+                                  f"{seen.max():.2f} N")
+    held = float(np.count_nonzero(true >= lim - EXO_SR6_BELOW_MARGIN_N - 1e-9)) * MS
+    invalid = None if held >= EXO_SR6_HOLD_S else (
+        f"the force was held at {lim - EXO_SR6_BELOW_MARGIN_N:g} N for {held:.2f} s, "
+        f"not {EXO_SR6_HOLD_S:g} s")
+    return _outcome(ticks, None, f"the true handle force {true.max():.2f} N held {held:.2f} s, the F/T's "
+                                 f"norm at most {seen.max():.2f} N", invalid)
+
+
+def _exo_deadman_ticks() -> int:
+    return round(exo_calibration()["DEADMAN_MS"])
+
+
+def _exo_sr8_setup(sc: Scenario, t: float, level: str) -> None:
+    n = _exo_deadman_ticks() - (1 if level == "below" else 0)
+    sc.faults = [_exo_fault(_window_fault("deadman:release@{a}s-{b}s", t, n))]
+
+
+def _exo_sr8_measure(ticks: np.ndarray, onsets: list[float | None], t: float) -> Outcome:
+    released = ticks["adc"][:, EXO_DEADMAN_CHANNEL] == 0
+    k = _first(ticks, released, t)
+    n = _run_length(released, k) if k is not None else 0
+    return _outcome(ticks, k, f"{n} consecutive SENSOR samples with the dead-man released")
+
+
+def _exo_bits() -> dict[str, int]:
+    from firmware_link.devicecat import DeviceSpec, fault_names
+    from virtual_device import device_spec
+
+    spec = DeviceSpec(*device_spec(load_profile(EXO_DEVICE)))
+    return {name: 1 << i for i, name in enumerate(fault_names(spec))}
+
+
+def _exo_requirements() -> list[Requirement]:
+    cal, bits = exo_calibration(), _exo_bits()
+    lim, ms, dm = cal["INTERACTION_LIMIT_N"], cal["INTERACTION_MS"], _exo_deadman_ticks()
+    below_n = lim - EXO_SR6_BELOW_MARGIN_N
+    common: dict[str, Any] = {"scenario": EXO_SCENARIO, "after": 0.5}
+    return [
+        Requirement(
+            "SR-1", "Implausible sensor reading",
+            "a joint potentiometer fails open or shorted; the controller would act on a false angle",
+            f"a potentiometer within {EXO_POT_RAIL_MARGIN:g} counts of a rail for 3 consecutive samples",
+            "the first implausible sample", 5.0, "latched until the next CONFIG", bits["POT7"], (0.5, 1.0),
+            "3 consecutive implausible samples", "pot7 open for 2 samples", "pot7 open for 3 samples",
+            _exo_sr1_setup, _exo_sr1_measure, **common),
+        Requirement(
+            "SR-4", "Link silence",
+            "the rig (sensors) stops reaching the firmware; it would act on stale data",
+            "no SENSOR frame for the link timeout (50 ms, sent in CONFIG)",
+            "the first tick without a SENSOR frame", 52.0, "self-clearing after 20 good frames",
+            bits["LINK_SILENCE"], (0.5, 1.0), "a 50-tick silence", "49 ticks without SENSOR",
+            "50 ticks without SENSOR", _exo_sr4_setup, _sr4_measure, **common),
+        Requirement(
+            "SR-6", "Interaction force above the subject's limit",
+            "the device (or a stuck joint) forces the subject's hand beyond the limit set for the session",
+            f"the F/T sensor's force norm above {lim:g} N (INTERACTION_LIMIT_N) for {ms:g} ms "
+            "(INTERACTION_MS)", f"the first tick at which the true handle force exceeds {lim:g} N",
+            ms + 5.0, "latched", bits["INTERACTION"], (0.5, 1.0), f"{lim:g} N for {ms:g} ms",
+            f"a push ramped to {below_n:g} N and held {EXO_SR6_HOLD_S:g} s",
+            f"a push ramped through {lim:g} N ({EXO_SR6_RAMP_N_PER_S:g} N/s)",
+            _exo_sr6_setup, _exo_sr6_measure, scenario=EXO_SCENARIO, after=1.3, level_aware=True),
+        Requirement(
+            "SR-7", "Garbage on the link", "a broken cable or a babbling device corrupts the frames",
+            "10 consecutive bad frames (docs/protocol.md; the limit sent in CONFIG)",
+            "the first corrupted frame", 15.0, "self-clearing after 20 good frames", bits["BAD_FRAMES"],
+            (0.5, 1.0), "10 consecutive bad frames", "9 corrupted SENSOR frames",
+            "10 corrupted SENSOR frames", _exo_sr7_setup, _sr7_measure, **common),
+        Requirement(
+            "SR-8", "Dead-man released",
+            "the therapist (or the subject) lets go of the dead-man button: the session must stop",
+            f"the dead-man input read released on every SENSOR for {dm} ms (DEADMAN_MS)",
+            "the first sample with the button released", float(dm + 1), "latched", bits["DEADMAN"],
+            (0.5, 1.0), f"{dm} ms released", f"released for {dm - 1} samples", f"released for {dm} samples",
+            _exo_sr8_setup, _exo_sr8_measure, **common),
+    ]
+
+
+#: the orthosis's requirements that the exoskeleton's firmware does not supervise, and why
+EXO_NOT_APPLICABLE = {
+    "SR-2": "not applicable: no current sensor (the servo drives close their own current loops; "
+            "the firmware sends torque references only)",
+    "SR-3": "not applicable: no H-bridge and no DIAG line (analog servo drives)",
+    "SR-5": "applies (the soft limits, docs/exoskeleton.md), not yet bracketed by this command",
+}
+
+
+def requirements_for(device: str | None) -> list[Requirement]:
+    """The requirements verified on ``device`` (None: the default profile, the orthosis)."""
+    from virtual_device.profile import DEFAULT_PROFILE
+
+    if device is None or device == DEFAULT_PROFILE:
+        return REQUIREMENTS
+    if device == EXO_DEVICE:
+        return _exo_requirements()
+    raise ValueError(f"--device {device!r}: expected {DEFAULT_PROFILE} or {EXO_DEVICE}")
+
+
+def not_applicable(device: str | None) -> list[dict[str, str]]:
+    if device == EXO_DEVICE:
+        return [{"sr": sr, "reason": why} for sr, why in EXO_NOT_APPLICABLE.items()]
+    return []
+
+
 def scenario_for(req: Requirement, t: float, level: str) -> Scenario:
-    sc = load_scenario(DEFAULT_SCENARIO)
+    sc = load_scenario(req.scenario)
     sc.name = f"verify_{req.sr.lower().replace('-', '')}_{level}"
     sc.duration = t + req.after
     sc.max_rmse_deg = None
@@ -410,10 +630,11 @@ def judge(req: Requirement, below: Outcome, at: Outcome) -> tuple[bool, bool, fl
 
 
 def verify(out_dir: Path, seed: int = 1, firmware: str | None = None, only: str | None = None,
-           progress: bool = True, link: str = "pty") -> list[dict[str, Any]]:
+           progress: bool = True, link: str = "pty", device: str | None = None) -> list[dict[str, Any]]:
+    """Each requirement of ``device`` (None: the orthosis, REQUIREMENTS) bracketed; one row each."""
     rng = np.random.default_rng(seed)
     results = []
-    for req in REQUIREMENTS:
+    for req in requirements_for(device):
         lo, hi = req.window
         t = round(float(rng.uniform(lo, hi)), 3)  # drawn for every SR: the seed fixes them all
         if only is not None and req.sr != only:
@@ -433,7 +654,9 @@ def verify(out_dir: Path, seed: int = 1, firmware: str | None = None, only: str 
                 error = f"{level} the threshold: {res.error}"
                 break
             ticks = read_log(res.log).ticks
-            outcomes[level] = req.measure(ticks, [f["onset_s"] for f in res.faults], t)
+            onsets = [f["onset_s"] for f in res.faults]
+            outcomes[level] = (req.measure(ticks, onsets, t, level) if req.level_aware
+                               else req.measure(ticks, onsets, t))
         row: dict[str, Any] = {"sr": req.sr, "title": req.title, "fault": specs.get("at", ""),
                                "threshold": req.threshold, "below": req.below, "onset_s": None,
                                "deadline_ms": req.deadline_ms, "reaction_ms": None,
@@ -453,11 +676,16 @@ JSON_KEYS = ("sr", "fault", "threshold", "onset_s", "reaction_ms", "deadline_ms"
              "passed", "message")
 
 
-def as_json(results: list[dict[str, Any]]) -> dict[str, Any]:
-    return {"results": [{k: r[k] for k in JSON_KEYS} for r in results]}
+def as_json(results: list[dict[str, Any]], na: list[dict[str, str]] | None = None) -> dict[str, Any]:
+    """The rows (JSON_KEYS); ``na``, a device's requirements that do not apply, as
+    ``not_applicable`` [{"sr", "reason"}]."""
+    out: dict[str, Any] = {"results": [{k: r[k] for k in JSON_KEYS} for r in results]}
+    if na is not None:
+        out["not_applicable"] = na
+    return out
 
 
-def format_table(results: list[dict[str, Any]]) -> str:
+def format_table(results: list[dict[str, Any]], na: list[dict[str, str]] | None = None) -> str:
     lines = [f"{'SR':<5} {'threshold':<36} {'reaction':>9} {'deadline':>9}  below  pass"]
     for r in results:
         react = "-" if r["reaction_ms"] is None else f"{r['reaction_ms']:.0f} ms"
@@ -465,6 +693,8 @@ def format_table(results: list[dict[str, Any]]) -> str:
                      f"{'quiet' if r['false_trip_free'] else 'TRIP ':<5}  {'yes' if r['passed'] else 'NO'}")
         if not r["passed"]:
             lines.append(f"      {r['message']}")
+    for n in na or []:
+        lines.append(f"{n['sr']:<5} {n['reason']}")
     return "\n".join(lines)
 
 
@@ -472,7 +702,8 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 1) -> None:
+def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 1,
+                   exo_results: list[dict[str, Any]] | None = None) -> None:
     cal = calibration()
     lines = [
         "# Safety requirements of the firmware, verified by the rig",
@@ -550,7 +781,63 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
               "  the limit; the firmware is safe from the limit's frame but can only say so on the first",
               "  good one.", ""]
     lines += _sr6_gear_lines(cal)
+    if exo_results is not None:
+        lines += _exo_lines(exo_results)
     docstamp.write(path, "\n".join(lines), "rig.safety")
+
+
+def _results_table(results: list[dict[str, Any]]) -> list[str]:
+    lines = ["| SR | threshold | below: stimulus delivered | reacted below | at: stimulus delivered "
+             "| onset (s) | reaction (ms) | deadline (ms) | pass |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for res in results:
+        react = "–" if res["reaction_ms"] is None else f"{res['reaction_ms']:.0f}"
+        onset = "–" if res["onset_s"] is None else f"{res['onset_s']:.3f}"
+        lines.append(f"| {res['sr']} | {_cell(res['threshold'])} | "
+                     f"{_cell(res['stimulus_below'] or '–')} | "
+                     f"{'no' if res['false_trip_free'] else '**YES**'} | "
+                     f"{_cell(res['stimulus_at'] or '–')} | "
+                     f"{onset} | {react} | {res['deadline_ms']:g} | {'yes' if res['passed'] else '**NO**'} |")
+    return lines
+
+
+def _exo_lines(results: list[dict[str, Any]]) -> list[str]:
+    """The exoskeleton's section: its requirements, those that do not apply, its results."""
+    cal = exo_calibration()
+    lines = [
+        "## The upper-limb exoskeleton ([FSMC-exo])", "",
+        "The same C core built for the torque class (docs/protocol.md \"Torque drives, the F/T sensor",
+        "and the dead-man\"), each requirement bracketed as above by two short closed-loop runs of",
+        "exo_shoulder_rotation (`rig verify-safety --device upper_limb_exoskeleton`), the hazard at a",
+        "seeded time in its first second. The safe state: every torque reference at 0 V and every",
+        "servo-on dropped, with the requirement's fault bit.", "",
+        "| SR | hazard | detection | onset | reaction | deadline | latched or self-clearing |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in _exo_requirements():
+        lines.append(f"| {r.sr} {r.title} | {_cell(r.hazard)} | {_cell(r.detection)} | {_cell(r.onset)} "
+                     f"| safe state, fault bit 0x{r.fault_bit:07x} | {r.deadline_ms:g} ms | {r.latched} |")
+    lines += ["", "Not verified here:", ""]
+    lines += [f"- {sr}: {why}" for sr, why in EXO_NOT_APPLICABLE.items()]
+    lines += ["", "### Results (the exoskeleton)", "", *_results_table(results)]
+    failed = [r for r in results if not r["passed"]]
+    if failed:
+        lines += ["", "Failures:", ""] + [f"- {r['sr']}: {r['message']}" for r in failed]
+    lim = cal["INTERACTION_LIMIT_N"]
+    lines += ["", "How each stimulus is made:", "",
+              "- SR-1: pot7 (wrist deviation) reads 0 counts for 2 and for 3 samples.",
+              "- SR-4, SR-7: as on the orthosis (SENSOR withheld; SENSOR corrupted).",
+              "- SR-6: a push at the handle (the F/T sensor's origin, along the hand link's axis) with",
+              "  every joint locked from the start, so the arm holds it (a free arm under this force",
+              f"  swings into its soft limits first): ramped in 0.2 s to {lim - EXO_SR6_BELOW_MARGIN_N:g} N",
+              f"  and held {EXO_SR6_HOLD_S:g} s, and ramped through {lim:g} N at "
+              f"{EXO_SR6_RAMP_N_PER_S:g} N/s;",
+              f"  the F/T reads in {cal['FT_N_PER_COUNT'] * 1e3:.0f} mN counts. Timed from the true force",
+              "  (the fixture's ramp) crossing the limit.",
+              f"- SR-8: the dead-man released for {_exo_deadman_ticks() - 1} and for "
+              f"{_exo_deadman_ticks()} samples (DEADMAN_MS = {cal['DEADMAN_MS']:g} ms",
+              "  of the 1 ms loop, the profile's [deadman] debounce).", ""]
+    return lines
 
 
 def _sr6_gear_lines(cal: dict[str, float]) -> list[str]:

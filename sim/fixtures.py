@@ -269,9 +269,12 @@ def build_fixture(kind: str, params: dict[str, Any], profile: Profile, seed: int
                            hold=params["hold"], fall=params["fall"],
                            local_point=params.get("attachment", head_centre(profile)))
     if kind == "patient_force":
+        # ``link``: the plant's link the force acts on (the head by default; rig/safety.py pushes
+        # the exoskeleton's "hand", at the F/T sensor's handle); the attachment in its frame
+        point = params["attachment"] if "attachment" in params else head_centre(profile)
         return PatientForce(Waveform.from_params(params), params["amplitude"],
-                            params.get("direction", (0.0, 1.0, 0.0)),
-                            params.get("attachment", head_centre(profile)), seed=seed, dt=dt)
+                            params.get("direction", (0.0, 1.0, 0.0)), point, seed=seed, dt=dt,
+                            link=str(params.get("link", "head")))
     if kind == "patient":
         return Patient(HeadSegment.from_profile(profile, params.get("body_mass")), Neck.from_profile(profile),
                        str(params.get("posture", "holding")), float(params.get("start", 0.0)))

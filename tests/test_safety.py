@@ -59,6 +59,72 @@ def test_a_missed_deadline_fails_the_command(asan_firmware: Path, tmp_path: Path
     assert "NO" in out and "50 ms after the onset" in out and "expected within 1 ms" in out
 
 
+# -- the exoskeleton ------------------------------------------------------------------
+
+#: the exoskeleton's requirements the firmware is known not to meet, and why: SR-8, fw.c's
+#: check_deadman times DEADMAN_MS from the first released sample (tick - since >= DEADMAN_MS),
+#: so it trips on the 11th released sample, not after the profile's "10 samples of the 1 ms
+#: loop"; the check fails if SR-8 starts passing
+EXO_KNOWN_FAILING = {"SR-8": "no reaction"}
+EXO_SRS = ["SR-1", "SR-4", "SR-6", "SR-7", "SR-8"]
+#: each requirement's below-threshold stimulus, as the log shows it was delivered
+EXO_BELOW = {"SR-1": "2 consecutive pot7 samples", "SR-4": "49 consecutive ticks without a SENSOR",
+             "SR-6": "the true handle force 39.50 N held 1.", "SR-7": "9 bad frames",
+             "SR-8": "9 consecutive SENSOR samples with the dead-man released"}
+
+
+@pytest.mark.firmware
+def test_the_exoskeleton_requirements_are_bracketed_in_process(tmp_path: Path) -> None:
+    """rig verify-safety's exoskeleton rows (in process, seed 3): every requirement that applies
+    runs, none reacts below its threshold (as delivered), each passes but the known finding;
+    the document's section lists them and those that do not apply."""
+    from rig.safety import EXO_DEVICE, not_applicable, verify, write_document
+
+    results = verify(tmp_path / "runs", seed=3, firmware="inproc", progress=False, device=EXO_DEVICE)
+    assert [r["sr"] for r in results] == EXO_SRS
+    for r in results:
+        assert r["error"] is None, r
+        assert r["false_trip_free"], r  # below the threshold: no reaction at all
+        assert r["stimulus_below"].startswith(EXO_BELOW[r["sr"]]), r
+        if r["sr"] in EXO_KNOWN_FAILING:
+            assert not r["passed"] and EXO_KNOWN_FAILING[r["sr"]] in r["message"], r
+            continue
+        assert r["passed"] and r["message"] == "", r
+        assert 0 < r["reaction_ms"] <= r["deadline_ms"], r
+    na = {n["sr"]: n["reason"] for n in not_applicable(EXO_DEVICE)}
+    assert "no current sensor" in na["SR-2"] and "not applicable" in na["SR-3"] and "SR-5" in na
+    doc = tmp_path / "safety.md"
+    write_document([], doc, seed=3, exo_results=results)
+    text = doc.read_text()
+    assert "## The upper-limb exoskeleton ([FSMC-exo])" in text
+    assert all(f"| {sr} " in text.split("## The upper-limb exoskeleton")[1] for sr in EXO_SRS)
+    assert "- SR-2: not applicable: no current sensor" in text
+
+
+@pytest.mark.firmware
+def test_verify_safety_device_flag_runs_the_exoskeleton_only(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    doc = tmp_path / "safety.md"
+    code = main(["verify-safety", "--device", "upper_limb_exoskeleton", "--sr", "SR-4", "--json",
+                 "--out", str(tmp_path), "--doc", str(doc), "--firmware", "inproc"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0, out
+    (row,) = out["results"]
+    assert set(row) == {"sr", "fault", "threshold", "onset_s", "reaction_ms", "deadline_ms",
+                        "false_trip_free", "passed", "message"}
+    assert row["sr"] == "SR-4" and row["passed"] and row["false_trip_free"]
+    assert [n["sr"] for n in out["not_applicable"]] == ["SR-2", "SR-3", "SR-5"]
+    assert not doc.exists()  # one device: the document is not written
+
+
+def test_an_unknown_device_is_refused_in_one_line(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["verify-safety", "--device", "hexapod", "--out", str(tmp_path)]) != 0
+    err = capsys.readouterr().err
+    assert "--device 'hexapod': expected cervical_orthosis or upper_limb_exoskeleton" in err
+    assert not (tmp_path / "SR-1").exists()  # refused before any run
+
+
 # -- the verdict, on outcomes (no firmware) ----------------------------------------
 
 QUIET = Outcome(onset_s=None, safe_s=None, safe_bits=0, stimulus="0.550 A held 1.2 s")
