@@ -194,7 +194,9 @@ def test_the_document_text_of_both_devices() -> None:
         write_document([row], alone)
         write_document([row], both, exo_results=[row])
         a, b = alone.read_text(), both.read_text()
-    strip = lambda t: t.split("<!-- docstamp")[0]  # noqa: E731
+    def strip(t: str) -> str:
+        return t.split("<!-- docstamp")[0]
+
     assert EXO_SECTION not in a and strip(b).startswith(strip(a).rstrip("\n"))
     exo = b.split(EXO_SECTION)[1]
     assert all(f"| {r.sr} {r.title} |" in exo for r in _exo_requirements())
