@@ -487,6 +487,32 @@ def _exo_sr6_measure(ticks: np.ndarray, onsets: list[float | None], t: float, le
                                  f"norm at most {seen.max():.2f} N", invalid)
 
 
+EXO_Q0 = (0.0, 15.0, 0.0, 90.0, 0.0, 0.0, 0.0)  # exo_shoulder_rotation's start pose (deg)
+
+
+def _exo_q3_limit() -> float:
+    """Shoulder rotation's upper soft limit (deg), as its firmware gets it."""
+    return float(load_profile(EXO_DEVICE).vector("firmware.q3_soft_limits", 2)[1])
+
+
+def _exo_sr5_setup(sc: Scenario, t: float, level: str) -> None:
+    # shoulder rotation driven past its soft limit (the hazard), or to 1 deg short of it, held
+    lim = _exo_q3_limit()
+    target = lim + 4.0 if level == "at" else lim - SOFT_LIMIT_BELOW_DEG
+    q_end = list(EXO_Q0)
+    q_end[2] = target
+    sc.waypoints = [(0.0, *EXO_Q0), (t, *EXO_Q0), (t + 2.0, *q_end)]
+
+
+def _exo_sr5_measure(ticks: np.ndarray, onsets: list[float | None], t: float) -> Outcome:
+    lim = _exo_q3_limit()
+    q3 = np.degrees(ticks["q"][:, 2])
+    k = _first(ticks, q3 > lim, t)
+    if k is not None:
+        return _outcome(ticks, k, f"true q3 through {lim:g} deg at the onset")
+    return _outcome(ticks, None, f"true q3 at most {q3.max():.2f} deg")
+
+
 def _exo_deadman_ticks() -> int:
     return round(exo_calibration()["DEADMAN_MS"])
 
@@ -516,6 +542,7 @@ def _exo_requirements() -> list[Requirement]:
     lim, ms, dm = cal["INTERACTION_LIMIT_N"], cal["INTERACTION_MS"], _exo_deadman_ticks()
     below_n = lim - EXO_SR6_BELOW_MARGIN_N
     common: dict[str, Any] = {"scenario": EXO_SCENARIO, "after": 0.5}
+    q3_lo, q3_hi = load_profile(EXO_DEVICE).vector("firmware.q3_soft_limits", 2)
     return [
         Requirement(
             "SR-1", "Implausible sensor reading",
@@ -531,6 +558,15 @@ def _exo_requirements() -> list[Requirement]:
             "the first tick without a SENSOR frame", 52.0, "self-clearing after 20 good frames",
             bits["LINK_SILENCE"], (0.5, 1.0), "a 50-tick silence", "49 ticks without SENSOR",
             "50 ticks without SENSOR", _exo_sr4_setup, _sr4_measure, **common),
+        Requirement(
+            "SR-5", "Joint beyond its software limit",
+            "the arm is driven past the range allowed for the session (a wrong therapy, a push)",
+            "a potentiometer angle outside its joint's soft limits (5 deg inside the end stops; "
+            f"shoulder rotation {q3_lo:g} to {q3_hi:g} deg)",
+            f"the first tick at which the true q3 exceeds {q3_hi:g} deg", 25.0, "latched",
+            bits["JOINT_LIMIT"], (0.5, 1.0), f"the {q3_hi:g} deg soft limit of q3",
+            f"a therapy to {q3_hi - SOFT_LIMIT_BELOW_DEG:g} deg, held", f"a therapy to {q3_hi + 4:g} deg",
+            _exo_sr5_setup, _exo_sr5_measure, scenario=EXO_SCENARIO, after=3.0),
         Requirement(
             "SR-6", "Interaction force above the subject's limit",
             "the device (or a stuck joint) forces the subject's hand beyond the limit set for the session",
@@ -561,7 +597,6 @@ EXO_NOT_APPLICABLE = {
     "SR-2": "not applicable: no current sensor (the servo drives close their own current loops; "
             "the firmware sends torque references only)",
     "SR-3": "not applicable: no H-bridge and no DIAG line (analog servo drives)",
-    "SR-5": "applies (the soft limits, docs/exoskeleton.md), not yet bracketed by this command",
 }
 
 
@@ -827,6 +862,8 @@ def _exo_lines(results: list[dict[str, Any]]) -> list[str]:
     lines += ["", "How each stimulus is made:", "",
               "- SR-1: pot7 (wrist deviation) reads 0 counts for 2 and for 3 samples.",
               "- SR-4, SR-7: as on the orthosis (SENSOR withheld; SENSOR corrupted).",
+              "- SR-5: shoulder rotation (q3) driven from 0 in 2 s to 1° short of its upper soft limit",
+              "  and to 4° past it, held; timed from the true angle crossing the limit.",
               "- SR-6: a push at the handle (the F/T sensor's origin, along the hand link's axis) with",
               "  every joint locked from the start, so the arm holds it (a free arm under this force",
               f"  swings into its soft limits first): ramped in 0.2 s to {lim - EXO_SR6_BELOW_MARGIN_N:g} N",

@@ -67,9 +67,10 @@ def test_a_missed_deadline_fails_the_command(asan_firmware: Path, tmp_path: Path
 #: loop"; the check fails if SR-8 starts passing
 EXO_KNOWN_FAILING = {"SR-8": "no reaction"}
 EXO_SECTION = "## The upper-limb exoskeleton ([FSMC-exo])"
-EXO_SRS = ["SR-1", "SR-4", "SR-6", "SR-7", "SR-8"]
+EXO_SRS = ["SR-1", "SR-4", "SR-5", "SR-6", "SR-7", "SR-8"]
 #: each requirement's below-threshold stimulus, as the log shows it was delivered
 EXO_BELOW = {"SR-1": "2 consecutive pot7 samples", "SR-4": "49 consecutive ticks without a SENSOR",
+             "SR-5": "true q3 at most 64.",
              "SR-6": "the true handle force 39.50 N held 1.", "SR-7": "9 bad frames",
              "SR-8": "9 consecutive SENSOR samples with the dead-man released"}
 
@@ -93,7 +94,8 @@ def test_the_exoskeleton_requirements_are_bracketed_in_process(tmp_path: Path) -
         assert r["passed"] and r["message"] == "", r
         assert 0 < r["reaction_ms"] <= r["deadline_ms"], r
     na = {n["sr"]: n["reason"] for n in not_applicable(EXO_DEVICE)}
-    assert "no current sensor" in na["SR-2"] and "not applicable" in na["SR-3"] and "SR-5" in na
+    assert set(na) == {"SR-2", "SR-3"}
+    assert "no current sensor" in na["SR-2"] and "not applicable" in na["SR-3"]
     doc = tmp_path / "safety.md"
     write_document([], doc, seed=3, exo_results=results)
     text = doc.read_text()
@@ -114,7 +116,7 @@ def test_verify_safety_device_flag_runs_the_exoskeleton_only(tmp_path: Path,
     assert set(row) == {"sr", "fault", "threshold", "onset_s", "reaction_ms", "deadline_ms",
                         "false_trip_free", "passed", "message"}
     assert row["sr"] == "SR-4" and row["passed"] and row["false_trip_free"]
-    assert [n["sr"] for n in out["not_applicable"]] == ["SR-2", "SR-3", "SR-5"]
+    assert [n["sr"] for n in out["not_applicable"]] == ["SR-2", "SR-3"]
     assert not doc.exists()  # one device: the document is not written
 
 
