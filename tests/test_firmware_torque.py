@@ -213,21 +213,21 @@ def test_releasing_the_dead_man_makes_it_safe_within_deadman_ms_and_latches(exo_
     tick = 0
     for tick in range(10):
         assert core.sensor(tick, pots)["state"] == 1
-    # a release shorter than the debounce (19 ms): no reaction, and pressing restarts it
+    # a release shorter than the debounce (19 samples): no reaction, and pressing restarts it
     for tick in range(10, 29):
         assert core.sensor(tick, pots, deadman=0)["state"] == 1
     assert core.sensor(29, pots, deadman=1)["state"] == 1
     released = 30
-    for tick in range(released, released + 20):
+    for tick in range(released, released + 19):
         cmd = core.sensor(tick, pots, deadman=0)
         assert cmd["state"] == 1, tick
         assert cmd["dac1"] < MID  # still driving
-    cmd = core.sensor(released + 20, pots, deadman=0)  # DEADMAN_MS = 20 ms after the release
+    cmd = core.sensor(released + 19, pots, deadman=0)  # the 20th released sample: DEADMAN_MS
     assert cmd["state"] == 2 and cmd["faults"] == core.bit("DEADMAN") == 1 << 27
     assert [cmd[f"dac{j}"] for j in range(1, 8)] == [MID] * 7  # every D/A at 0 V
     assert [cmd[f"enable{j}"] for j in range(1, 8)] == [0] * 7  # servo-on dropped
     # latched: pressing the button again does not re-arm (only a new CONFIG does)
-    for tick in range(released + 21, released + 80):
+    for tick in range(released + 20, released + 80):
         cmd = core.sensor(tick, pots, deadman=1)
     assert cmd["state"] == 2 and cmd["faults"] == core.bit("DEADMAN") and cmd["dac1"] == MID
     assert core.configure(HOLD)["result"] == 0

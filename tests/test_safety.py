@@ -61,11 +61,10 @@ def test_a_missed_deadline_fails_the_command(asan_firmware: Path, tmp_path: Path
 
 # -- the exoskeleton ------------------------------------------------------------------
 
-#: the exoskeleton's requirements the firmware is known not to meet, and why: SR-8, fw.c's
-#: check_deadman times DEADMAN_MS from the first released sample (tick - since >= DEADMAN_MS),
-#: so it trips on the 11th released sample, not after the profile's "10 samples of the 1 ms
-#: loop"; the check fails if SR-8 starts passing
-EXO_KNOWN_FAILING = {"SR-8": "no reaction"}
+#: the exoskeleton's requirements the firmware is known not to meet, and why (none: SR-8's
+#: dead-man once tripped on the 11th released sample, not the 10th; fw.c now counts samples as
+#: SR-6 does); the check fails if one of them starts passing
+EXO_KNOWN_FAILING: dict[str, str] = {}
 EXO_SECTION = "## The upper-limb exoskeleton ([FSMC-exo])"
 EXO_SRS = ["SR-1", "SR-4", "SR-5", "SR-6", "SR-7", "SR-8"]
 #: each requirement's below-threshold stimulus, as the log shows it was delivered

@@ -812,8 +812,9 @@ static void check_ft(fw_t *fw, const struct proto_msgs_sensor_t *s, uint32_t gap
 #endif
 
 #if FW_DEADMAN
-/* The dead-man button: read released (0) on every SENSOR for DEADMAN_MS -> SAFE (DEADMAN,
- * latched); pressing it again before then restarts the debounce */
+/* The dead-man button: read released (0) on DEADMAN_MS worth of consecutive SENSORs -> SAFE
+ * (DEADMAN, latched), counted in samples as SR-6 counts its (at 1 kHz and 10 ms: on the 10th
+ * released sample); pressing it again before then restarts the debounce */
 static void check_deadman(fw_t *fw, const struct proto_msgs_sensor_t *s)
 {
     if (fw_sensor_deadman(s)) {
@@ -824,7 +825,7 @@ static void check_deadman(fw_t *fw, const struct proto_msgs_sensor_t *s)
         fw->deadman_released = 1u;
         fw->deadman_since = fw->tick;
     }
-    if ((float)(fw->tick - fw->deadman_since) * 1000.0f / (float)fw->tick_rate_hz >= fw->p.deadman_ms) {
+    if ((float)(fw->tick - fw->deadman_since + 1u) * 1000.0f / (float)fw->tick_rate_hz >= fw->p.deadman_ms) {
         enter_safe(fw, FW_FAULT_DEADMAN);
     }
 }
