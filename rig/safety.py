@@ -761,18 +761,7 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
         lines.append(f"| {r.sr} {r.title} | {_cell(r.hazard)} | {_cell(r.detection)} | {_cell(r.onset)} "
                      f"| safe state, fault bit "
                      f"0x{r.fault_bit:04x} | {r.deadline_ms:g} ms | {r.latched} |")
-    lines += ["", "## Results", "",
-              "| SR | threshold | below: stimulus delivered | reacted below | at: stimulus delivered "
-              "| onset (s) | reaction (ms) | deadline (ms) | pass |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for res in results:
-        react = "–" if res["reaction_ms"] is None else f"{res['reaction_ms']:.0f}"
-        onset = "–" if res["onset_s"] is None else f"{res['onset_s']:.3f}"
-        lines.append(f"| {res['sr']} | {_cell(res['threshold'])} | "
-                     f"{_cell(res['stimulus_below'] or '–')} | "
-                     f"{'no' if res['false_trip_free'] else '**YES**'} | "
-                     f"{_cell(res['stimulus_at'] or '–')} | "
-                     f"{onset} | {react} | {res['deadline_ms']:g} | {'yes' if res['passed'] else '**NO**'} |")
+    lines += ["", "## Results", "", *_results_table(results)]
     failed = [r for r in results if not r["passed"]]
     if failed:
         lines += ["", "Failures:", ""] + [f"- {r['sr']}: {r['message']}" for r in failed]
