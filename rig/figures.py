@@ -341,6 +341,18 @@ def logged_fault_spans(specs: list[str]) -> list[FaultSpan]:
     return out
 
 
+def lay_out(fig: Figure) -> None:
+    """Wrap a long title and lay the panels out below it (tight_layout alone lets a tall grid's
+    top legend run into the title)."""
+    title = fig.get_suptitle()  # a long run title (scenario, controller, fixtures) wraps, not cut off
+    if len(title) > 100:
+        import textwrap
+
+        fig.suptitle("\n".join(textwrap.wrap(title, 100)))
+    lines = fig.get_suptitle().count("\n") + 1 if fig.get_suptitle() else 0
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - (0.25 * lines + 0.1 * bool(lines)) / fig.get_figheight()))
+
+
 def _save(fig: Figure, path: Path, faults: list[FaultSpan] | None = None, t_end: float = 0.0) -> Path:
     if faults:
         axes = fig.get_axes()
@@ -348,12 +360,7 @@ def _save(fig: Figure, path: Path, faults: list[FaultSpan] | None = None, t_end:
             mark_faults(ax, faults, t_end, legend=n == 0)
         if any(onset is not None for _, onset, _ in faults):
             axes[0].legend(fontsize=7, loc="upper left")
-    title = fig.get_suptitle()  # a long run title (scenario, controller, fixtures) wraps, not cut off
-    if len(title) > 100:
-        import textwrap
-
-        fig.suptitle("\n".join(textwrap.wrap(title, 100)))
-    fig.tight_layout()
+    lay_out(fig)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -356,6 +356,23 @@ def test_the_figures_have_a_panel_per_joint(tmp_path: Path, n: int) -> None:
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
 
 
+def test_no_panel_or_legend_runs_into_the_figures_title(tmp_path: Path, n: int) -> None:
+    import matplotlib.pyplot as plt
+
+    from rig.figures import angles_figure, lay_out
+
+    lg = read_log(write_synthetic(tmp_path / "run.mcap", n))
+    fig = angles_figure(lg, "a title as long as a run's: scenario, controller and its fixtures " * 2)
+    lay_out(fig)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    title = fig._suptitle.get_window_extent(r)
+    for ax in _visible(fig):
+        boxes = [ax.get_tightbbox(r)] + ([ax.get_legend().get_window_extent(r)] if ax.get_legend() else [])
+        assert not any(title.overlaps(b) for b in boxes), ax.get_ylabel()
+    plt.close(fig)
+
+
 # -- the HIL result -----------------------------------------------------------------------------------
 def test_the_hil_result_reads_n_joints(tmp_path: Path, n: int) -> None:
     from rig.hil import HilAssertionError, HilResult, HilUsageError
