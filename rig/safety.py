@@ -649,10 +649,14 @@ def judge(req: Requirement, below: Outcome, at: Outcome) -> tuple[bool, bool, fl
     elif at.safe_s is None:
         why.append(f"at the threshold ({at.stimulus}) no reaction; expected the safe state within "
                    f"{req.deadline_ms:g} ms of {at.onset_s:.3f} s")
-    elif at.safe_s < at.onset_s - HALF:
+    elif at.safe_s < at.onset_s + HALF:
+        # a command answering tick k applies from tick k+1: a safe state at the onset's own tick
+        # (0 ms) or earlier was not a reaction to this hazard
         false_trip_free = False
+        when = "at" if at.safe_s > at.onset_s - HALF else "before"
         why.append(f"the safe state came at {at.safe_s:.3f} s (fault bits 0x{at.safe_bits:04x}), "
-                   f"before the hazard's onset at {at.onset_s:.3f} s ({req.onset}): a false trip")
+                   f"{when} the hazard's onset at {at.onset_s:.3f} s ({req.onset}); the earliest "
+                   "reaction is one tick after it: a false trip")
     else:
         reaction = (at.safe_s - at.onset_s) * 1e3
         if reaction > req.deadline_ms + 1e-6:
@@ -752,7 +756,8 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
         "The onset is timed on the log as the table states it — the fault's first tick, or the first",
         "tick at which the hazard's condition holds on the simulator's ground truth — and the stimulus",
         "is measured there too (the samples, ticks and frames the firmware received). A command",
-        "answering tick k applies from tick k+1, so one tick of every reaction is the link's.",
+        "answering tick k applies from tick k+1, so one tick of every reaction is the link's, and a",
+        "safe state already at the onset's own tick (0 ms) is a false trip, as one before it.",
         "",
         "| SR | hazard | detection | onset | reaction | deadline | latched or self-clearing |",
         "| --- | --- | --- | --- | --- | --- | --- |",

@@ -147,6 +147,16 @@ def test_a_reaction_before_the_onset_is_a_false_trip() -> None:
     assert "1.990 s" in why and "before the hazard's onset at 2.000 s" in why and "false trip" in why
 
 
+def test_a_reaction_at_the_onset_tick_is_a_false_trip() -> None:
+    """A command answering tick k applies from tick k+1: the earliest reaction to a hazard is one
+    tick after its onset, so a safe state already at the onset's tick (0 ms) came from before it."""
+    passed, quiet, ms, why = judge(SR2, QUIET, at(2.0))
+    assert not passed and not quiet and ms is None
+    assert "at the hazard's onset at 2.000 s" in why and "false trip" in why
+    passed, quiet, ms, why = judge(SR2, QUIET, at(2.001))  # one tick: the earliest possible
+    assert passed and quiet and ms == pytest.approx(1.0) and why == ""
+
+
 def test_a_reaction_below_the_threshold_fails() -> None:
     below = Outcome(onset_s=None, safe_s=2.5, safe_bits=SR2.fault_bit, stimulus="0.550 A held 1.2 s")
     passed, quiet, _, why = judge(SR2, below, at(2.2))
