@@ -3,14 +3,20 @@ against the firmware and meets them."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from firmware_link.devicecat import DeviceSpec
 from rig import Run, load_scenario
+from rig.conditions import STATES
+from rig.metrics import compute_metrics
 from rig.processes import build_firmware
-from rig.scenario import SCENARIO_DIR
+from rig.recorder import tick_layout
+from rig.scenario import SCENARIO_DIR, Scenario
+from rig.trajectory import SigmoidTrajectory
 from virtual_device import device_spec, load_profile
 
 FILES = sorted(SCENARIO_DIR.glob("*.toml"))
@@ -21,6 +27,44 @@ def test_scenario_file_states_criteria(path: Path) -> None:
     """A scenario without criteria only proves that it finishes."""
     sc = load_scenario(path)
     assert sc.criteria or sc.max_rmse_deg is not None, f"{path.name}: no [[criteria]] and no max_rmse_deg"
+
+
+def idle_device_ticks(sc: Scenario, state: str) -> np.ndarray:
+    """The log of a device that does nothing for the whole run: the joints stay at the scenario's
+    initial pose, every sensor and command reads 0, w = 1 (the robot in charge), the therapy's
+    reference as the firmware would plan it, and the firmware in ``state`` throughout."""
+    n = len(sc.initial_q_deg)
+    ticks = np.zeros(sc.ticks, dtype=tick_layout(n).dtype)
+    dt = 1.0 / sc.tick_rate_hz
+    ticks["t"] = np.arange(sc.ticks) * dt
+    ticks["tick"] = np.arange(sc.ticks)
+    traj = SigmoidTrajectory([(w[0], *(math.radians(x) for x in w[1:])) for w in sc.waypoints],
+                             sc.steepness, sc.shape)
+    ticks["q_ref"] = [traj(float(t))[0] for t in ticks["t"]]
+    ticks["q"] = np.radians(sc.initial_q_deg)
+    ticks["w"] = 1.0
+    ticks["fw_state"] = STATES[state]
+    return ticks
+
+
+def idle_passes(sc: Scenario, state: str) -> bool:
+    """Whether the scenario's own pass rule (its criteria and max_rmse_deg) accepts the idle device."""
+    ticks = idle_device_ticks(sc, state)
+    dt = 1.0 / sc.tick_rate_hz
+    onsets = [f.schedule.start for f in sc.faults]
+    ok = all(c.evaluate(ticks, onsets, len(ticks) * dt)["passed"] for c in sc.criteria)
+    if sc.max_rmse_deg is not None:
+        ok = ok and max(compute_metrics(ticks, dt)["rmse_deg"]) <= sc.max_rmse_deg
+    return ok
+
+
+@pytest.mark.parametrize("path", FILES, ids=[f.stem for f in FILES])
+def test_scenario_file_criteria_can_fail(path: Path) -> None:
+    """A device that does nothing fails every shipped scenario, in control or in its safe state
+    from the first tick: the criteria state the scenario's purpose, not only that it finished."""
+    sc = load_scenario(path)
+    failed = [state for state in ("RUN", "SAFE") if not idle_passes(sc, state)]
+    assert failed, f"{path.name}: an idle device passes, in RUN and in SAFE: its criteria cannot fail"
 
 
 @pytest.mark.firmware
