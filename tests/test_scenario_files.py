@@ -51,7 +51,7 @@ def idle_passes(sc: Scenario, state: str) -> bool:
     """Whether the scenario's own pass rule (its criteria and max_rmse_deg) accepts the idle device."""
     ticks = idle_device_ticks(sc, state)
     dt = 1.0 / sc.tick_rate_hz
-    onsets = [f.schedule.start for f in sc.faults]
+    onsets: list[float | None] = [f.schedule.start for f in sc.faults]
     ok = all(c.evaluate(ticks, onsets, len(ticks) * dt)["passed"] for c in sc.criteria)
     if sc.max_rmse_deg is not None:
         ok = ok and max(compute_metrics(ticks, dt)["rmse_deg"]) <= sc.max_rmse_deg
