@@ -10,7 +10,9 @@ Three comparisons, each at the paper board's 10 ms control period and at 1 ms:
 - [FSMC-exo] eq. 21: the sinusoid on q1 scaled by 1/3, PID (the paper's
   8.5, 3.8, 1.2 and tuned for this plant) vs fuzzy SMC (the orthosis stand-in);
 - [FSMC-exo] eq. 21 at full scale on the exoskeleton's shoulder rotation (q3), the
-  paper's PID vs the paper's fuzzy SMC, at 1 ms only (cases ``exo_*``).
+  paper's PID and a PID tuned for this plant vs the paper's fuzzy SMC, at 1 ms only
+  (cases ``exo_*``; with the paper's gains on every joint too, which the departures on the
+  held joints are measured against).
 
 Every run is a lockstep closed loop against the native firmware; all
 numbers in docs/reproduction.md come from the run that wrote it, and every
@@ -21,7 +23,9 @@ when a run fails or a claim in ``ASSERTED`` does not hold.
 from __future__ import annotations
 
 import fnmatch
+import functools
 import json
+import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +53,36 @@ FSMC_EXO_PAPER = {"PID": 11.42, "FSMC": 4.15}
 #: the exoskeleton's joint under test: q3, shoulder internal/external rotation ([FSMC-exo] eq. 21)
 EXO_JOINT = 2
 EXO_PERIOD_MS = 1
+EXO_DEVICE = "upper_limb_exoskeleton"
+#: the design rule of this plant's tuned PID (docs/tracking.md: the orthosis's gains are
+#: omega_n = 40 rad/s and zeta = 0.4 on the head's inertia, Ki = 5 Kp), applied to q3 on the
+#: exoskeleton: Kp = M omega_n^2, Kd = 2 zeta omega_n M, Ki = 5 Kp
+TUNE_WN, TUNE_ZETA, TUNE_KI_PER_KP = 40.0, 0.4, 5.0
+#: the held forearm pronation's error above which it "rings" (scenarios/exo_shoulder_rotation.toml's
+#: criterion "the held forearm pronation does not ring: |e5| below 1 deg")
+EXO_RING_DEG = 1.0
+EXO_RING_JOINT = 4  # q5, forearm pronation
+
+
+@functools.cache
+def exo_tuned_pid() -> dict[str, float]:
+    """q3's PID gains by ``TUNE_*`` on MODEL_M3, the firmware's nominal inertia of shoulder rotation
+    at exo_shoulder_rotation's start pose (rig/loop.py torque_model, read off the plant); and M3."""
+    from rig.loop import torque_model
+    from sim.exoskeleton import ExoskeletonPlant
+    from virtual_device import load_profile
+
+    prof = load_profile(EXO_DEVICE)
+    q0 = [math.radians(x) for x in load_scenario("exo_shoulder_rotation").initial_q_deg]
+    plant = ExoskeletonPlant(prof, 1e-3)
+    try:
+        m3 = torque_model(prof, plant, q0)["MODEL_M3"]
+    finally:
+        plant.close()
+    kp = m3 * TUNE_WN**2
+    return {"KP3": kp, "KI3": TUNE_KI_PER_KP * kp, "KD3": 2.0 * TUNE_ZETA * TUNE_WN * m3, "MODEL_M3": m3}
+
+
 #: the papers' firmware has no overcurrent (SR-2) or interaction-torque (SR-6) supervisor:
 #: off here, so that the controllers themselves are compared (docs/safety.md has them on)
 NO_SUPERVISORS = {"INTERACTION_LIMIT_NM": 100.0, "OVERCURRENT_A": 100.0}
@@ -99,11 +133,20 @@ def cases() -> list[Case]:
             out.append(Case(f"fsmc_exo_{name}_{per}ms", "fsmc_exo", "fsmc_exo_sinusoid", ctl, preset, per,
                             label=f"{ctl} ({preset})"))
     # [FSMC-exo] eq. 21 at full scale on the exoskeleton: the paper's PID (8.5, 3.8, 1.2) and its
-    # fuzzy SMC, each with the departures on the held joints its scenario states, 1 ms only
+    # fuzzy SMC, each with the departures on the held joints its scenario states, 1 ms only; the PID
+    # tuned for this plant on q3 (exo_tuned_pid), the held joints as the paper's PID's
+    tuned = {k: v for k, v in exo_tuned_pid().items() if k != "MODEL_M3"}
+    for ctl, preset, name, scenario, params, label in (
+            ("PID", "fsmc_exo", "pid", "exo_shoulder_rotation", {}, "PID (fsmc_exo)"),
+            ("PID", "fsmc_exo", "pid_tuned", "exo_shoulder_rotation", tuned, "PID (tuned q3)"),
+            ("FSMC", "paper", "fsmc", "exo_shoulder_rotation_fsmc", {}, "FSMC (paper)")):
+        out.append(Case(f"exo_{name}_{EXO_PERIOD_MS}ms", "exo", scenario, ctl, preset, EXO_PERIOD_MS, params,
+                        label=label, scenario_params=True, joint=EXO_JOINT))
+    # and both with the paper's gains on every joint, no departure: what the departures are for
     for ctl, preset, name, scenario in (("PID", "fsmc_exo", "pid", "exo_shoulder_rotation"),
                                         ("FSMC", "paper", "fsmc", "exo_shoulder_rotation_fsmc")):
-        out.append(Case(f"exo_{name}_{EXO_PERIOD_MS}ms", "exo", scenario, ctl, preset, EXO_PERIOD_MS,
-                        label=f"{ctl} ({preset})", scenario_params=True, joint=EXO_JOINT))
+        out.append(Case(f"exo_{name}_every_joint_{EXO_PERIOD_MS}ms", "exo", scenario, ctl, preset,
+                        EXO_PERIOD_MS, label=f"{ctl} ({preset}, every joint)", joint=EXO_JOINT))
     return out
 
 
@@ -143,6 +186,8 @@ def run_case(case: Case, out_dir: Path, firmware: str | None,
     }
     if case.group in ("fsmc_exo", "exo"):
         row["tracking_error_pct"] = fsmc_exo_error_pct(log, joint=case.joint)
+    if case.group == "exo":
+        row["safe_s"], row["safe_faults"] = _first_safe(t, sc.profile)
     if case.group.startswith("fig8"):
         win = (t["t"] >= PUSH_WINDOW[0]) & (t["t"] <= PUSH_WINDOW[1])
         row["peak_interaction_nm"] = float(np.abs(t["tau_ext"][win, 0]).max())
@@ -153,6 +198,19 @@ def run_case(case: Case, out_dir: Path, firmware: str | None,
         row["err_2s_after_release_deg"] = float(
             np.degrees(np.abs(t["q"][after, 0] - t["q_ref"][after, 0]).max()))
     return row, log
+
+
+def _first_safe(t: np.ndarray, profile: str) -> tuple[float | None, list[str]]:
+    """(the first tick in the safe state, s, and its fault bits' names) or (None, [])."""
+    from firmware_link.devicecat import DeviceSpec, fault_names
+    from virtual_device import device_spec, load_profile
+
+    safe = np.flatnonzero(t["fw_state"] == 2)
+    if not len(safe):
+        return None, []
+    names = fault_names(DeviceSpec(*device_spec(load_profile(profile))))
+    bits = int(t["fw_faults"][safe[0]])
+    return float(t["t"][safe[0]]), [n for i, n in enumerate(names) if bits >> i & 1]
 
 
 # -- figures ---------------------------------------------------------------------
@@ -237,7 +295,8 @@ def _fig_fsmc_exo(rows: list[dict[str, Any]], logs: dict[str, Log], per: int, fi
 
 
 def _fig_exo(rows: list[dict[str, Any]], logs: dict[str, Log], figdir: Path) -> Path:
-    sel = [r for r in rows if r["group"] == "exo"]
+    # the every-joint runs leave the scale (the fuzzy SMC's goes safe at its first tenth of a second)
+    sel = [r for r in rows if r["group"] == "exo" and "every_joint" not in r["name"]]
     j = EXO_JOINT
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     t0 = logs[sel[0]["name"]].ticks
@@ -368,11 +427,18 @@ def compute_claims(rows: list[dict[str, Any]]) -> list[Claim]:
                                  f"the fuzzy SMC chatters visibly less than {name}",
                                  fs["chattering_tv"] < base["chattering_tv"],
                                  f"TV {fs['chattering_tv']:.1f}/s against {base['chattering_tv']:.1f}/s"))
-    r = _pick(rows, "exo", EXO_PERIOD_MS)
-    if {"PID (fsmc_exo)", "FSMC (paper)"} <= set(r):
-        sec, paper = f"exo_{EXO_PERIOD_MS}", "[FSMC-exo]"
-        fe, pe = r["FSMC (paper)"]["tracking_error_pct"], r["PID (fsmc_exo)"]["tracking_error_pct"]
-        kf, kp = FSMC_EXO_PAPER["FSMC"], FSMC_EXO_PAPER["PID"]
+    out += _exo_claims(_pick(rows, "exo", EXO_PERIOD_MS))
+    return out
+
+
+def _exo_claims(r: dict[str, dict[str, Any]]) -> list[Claim]:
+    """The exoskeleton's claims: the paper's against both baselines, and the departures."""
+    out: list[Claim] = []
+    sec, paper = f"exo_{EXO_PERIOD_MS}", "[FSMC-exo]"
+    kf, kp = FSMC_EXO_PAPER["FSMC"], FSMC_EXO_PAPER["PID"]
+    fs = r.get("FSMC (paper)")
+    if fs is not None and "PID (fsmc_exo)" in r:
+        fe, pe = fs["tracking_error_pct"], r["PID (fsmc_exo)"]["tracking_error_pct"]
         out.append(Claim("exo_track_paper_pid", sec, paper,
                          "on the exoskeleton the fuzzy SMC tracks shoulder rotation better than the "
                          "paper's PID",
@@ -381,6 +447,44 @@ def compute_claims(rows: list[dict[str, Any]]) -> list[Claim]:
                          "the fuzzy SMC cuts PID's tracking error by at least the paper's factor",
                          fe / pe <= kf / kp,
                          f"fuzzy SMC / PID {fe / pe:.2f} against the paper's {kf / kp:.2f}"))
+    if fs is not None:
+        for tag, label, name in (("paper_pid", "PID (fsmc_exo)", "the paper's PID"),
+                                 ("tuned_pid", "PID (tuned q3)", "the PID tuned for this plant")):
+            base = r.get(label)
+            if base is None:
+                continue
+            if tag == "tuned_pid":
+                fe, be = fs["tracking_error_pct"], base["tracking_error_pct"]
+                out.append(Claim("exo_track_tuned_pid", sec, paper,
+                                 f"the fuzzy SMC tracks shoulder rotation better than {name}", fe < be,
+                                 f"{fe:.2f} % against {be:.2f} %"))
+            out.append(Claim(f"exo_chatter_{tag}", sec, paper, f"the fuzzy SMC chatters less than {name}",
+                             fs["chattering_tv"] < base["chattering_tv"],
+                             f"TV summed over the 7 joints {fs['chattering_tv']:.1f}/s against "
+                             f"{base['chattering_tv']:.1f}/s"))
+    j = EXO_RING_JOINT
+    dep, every = r.get("PID (fsmc_exo)"), r.get("PID (fsmc_exo, every joint)")
+    if dep is not None and every is not None:
+        e_all, e_dep = every["max_err_deg"][j], dep["max_err_deg"][j]
+        out.append(Claim("exo_departure_pid", sec, paper,
+                         f"the PID's departure is needed: with the paper's D on every joint the held "
+                         f"forearm pronation (q{j + 1}) rings past {EXO_RING_DEG:g}°, with the departure "
+                         "it does not", e_all > EXO_RING_DEG >= e_dep,
+                         f"max |e{j + 1}| {e_all:.2f}° with the paper's gains on every joint, {e_dep:.2f}° "
+                         f"with the departure; drive energy {every['energy']:.0f} J against "
+                         f"{dep['energy']:.2f} J"))
+    dep, every = r.get("FSMC (paper)"), r.get("FSMC (paper, every joint)")
+    if dep is not None and every is not None:
+        trip = every.get("safe_faults") or []
+        out.append(Claim("exo_departure_fsmc", sec, paper,
+                         "the fuzzy SMC's departure is needed: with the paper's gains on every joint a held "
+                         "joint reaches its soft limit and SR-5 takes the device to the safe state, with "
+                         "the departure it does not",
+                         "JOINT_LIMIT" in trip and dep.get("safe_s") is None,
+                         (f"the safe state, {', '.join(trip)} at {every['safe_s']:.3f} s," if trip else
+                          "never safe") + " with the paper's gains on every joint; "
+                         + ("never safe" if dep.get("safe_s") is None else f"safe at {dep['safe_s']:.3f} s")
+                         + " with the departure"))
     return out
 
 
@@ -418,9 +522,12 @@ def _gains_section(a: Any, rows: list[dict[str, Any]], cal: dict[str, float]) ->
     a("## Gains used")
     a("")
     a("Firmware parameters of each preset in these runs (SI units; sliding gains in rad/s).")
-    a("The papers' own values are the presets `paper` ([GV2019]) and `fsmc_exo` ([FSMC-exo]); the")
-    a("sliding-mode ones would ask several times the motors' "
-      f"{cal['TAU_MAX']:.2f} N·m here.")
+    tau_max = cal["TAU_MAX"]
+    smc_k, pid_kp = PRESETS["SMC"]["paper"]["SMC_K1"], PRESETS["PID"]["paper"]["KP1"]
+    pid_1deg = pid_kp * math.radians(1.0)
+    a("The papers' own values are the presets `paper` ([GV2019]) and `fsmc_exo` ([FSMC-exo]). Here,")
+    a(f"[GV2019]'s SMC switches ±{smc_k:g} N·m, {smc_k / tau_max:.0f} times the motors' {tau_max:.2f} N·m,")
+    a(f"and its PID asks {pid_1deg:.3f} N·m for a 1° error, {pid_1deg / tau_max:.1f} times.")
     a("")
     a("| controller | preset | parameters |")
     a("| --- | --- | --- |")
@@ -430,53 +537,67 @@ def _gains_section(a: Any, rows: list[dict[str, Any]], cal: dict[str, float]) ->
 
 
 def _exo_section(a: Any, rows: list[dict[str, Any]], claims: list[Claim], rel: dict[str, str]) -> None:
+    from rig.presets import PRESETS
+
     sel = [r for r in rows if r["group"] == "exo"]
     if not sel:
         return
     j = EXO_JOINT
     byname = {c.name: c for c in cases()}
+    tuned = exo_tuned_pid()
+    paper_pid = PRESETS["PID"]["fsmc_exo"]
     a("")
     a(f"## [FSMC-exo] eq. 21 on the exoskeleton: shoulder rotation, {EXO_PERIOD_MS} ms")
     a("")
     a("The paper's experiment on the 7-joint upper-limb exoskeleton (docs/exoskeleton.md, profile")
-    a("`upper_limb_exoskeleton`): eq. 21 at full scale on shoulder internal/external rotation (q3),")
-    a("45° at 0.25 Hz, 60° at 0.5 Hz and 30° at 1 Hz over 0–15 s, the other joints holding the")
-    a("starting pose (15° abduction, elbow flexed 90°). `exo_pid_*` is the paper's PID (preset")
-    a("`fsmc_exo`), `exo_fsmc_*` the paper's fuzzy SMC (preset `paper`), both at the 1 ms period only.")
+    a(f"`{EXO_DEVICE}`): eq. 21 at full scale on shoulder internal/external rotation (q3), the")
+    a("other joints holding the starting pose (scenarios/exo_shoulder_rotation.toml gives the")
+    a("motion and the pose). `exo_pid_*` is the paper's PID (preset `fsmc_exo`: "
+      f"{paper_pid['KP1']:g}, {paper_pid['KI1']:g}, {paper_pid['KD1']:g}),")
+    a("`exo_fsmc_*` the paper's fuzzy SMC (preset `paper`), both at the 1 ms period only.")
+    a("`exo_pid_tuned_*` is the PID tuned for this plant on q3 by the rule the orthosis's PID")
+    a(f"follows (docs/tracking.md: ω_n = {TUNE_WN:g} rad/s, ζ = {TUNE_ZETA:g}, K_i = {TUNE_KI_PER_KP:g}·K_p) "
+      "on the firmware's")
+    a(f"nominal inertia of q3 at the start pose, MODEL_M3 = {tuned['MODEL_M3']:.4g} kg·m²: "
+      f"K_p3 = {tuned['KP3']:.4g} N·m/rad,")
+    a(f"K_i3 = {tuned['KI3']:.4g} N·m/(rad·s), K_d3 = {tuned['KD3']:.3g} N·m·s/rad; its held joints "
+      "are the paper's PID's.")
+    a("The `*_every_joint_*` cases run the paper's gains on every joint, without the departures")
+    a("below.")
     a(f"Tracking error as in the orthosis's [FSMC-exo] sections: 100·mean|e| / max|θ_d| on q{j + 1}")
-    a(f"over 0–{FSMC_EXO_END:g} s (`fsmc_exo_error_pct`, joint {j + 1}).")
+    a(f"over 0–{FSMC_EXO_END:g} s (`fsmc_exo_error_pct`, joint {j + 1}); TV is summed over the 7 joints.")
     a("")
     a(f"| case | controller | preset | tracking error q{j + 1} (%) | paper (%) | RMSE q{j + 1} (°) "
-      f"| max \\|e\\| q{j + 1} (°) | TV (1/s) | energy (J) |")
-    a("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+      f"| max \\|e\\| q{j + 1} (°) | TV (1/s) | energy (J) | safe state |")
+    a("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in sel:
+        case = byname.get(r["name"])
+        # the paper's number belongs to the paper's gains, not to the PID tuned here
+        paper = FSMC_EXO_PAPER[r["controller"]] if case is None or not case.params else None
+        safe = ("–" if r.get("safe_s") is None else
+                f"{r['safe_s']:.3f} s ({', '.join(r.get('safe_faults') or [])})")
         a(f"| {r['name']} | {r['controller']} | {r['preset']} | {_f(r['tracking_error_pct'], 2)} | "
-          f"{_f(FSMC_EXO_PAPER[r['controller']], 2)} | {_f(r['rmse_deg'][j])} | {_f(r['max_err_deg'][j])} | "
-          f"{_f(r['chattering_tv'], 1)} | {_f(r['energy'], 2)} |")
+          f"{_f(paper, 2)} | {_f(r['rmse_deg'][j])} | {_f(r['max_err_deg'][j])} | "
+          f"{_f(r['chattering_tv'], 1)} | {_f(r['energy'], 2)} | {safe} |")
     a("")
     _claim_lines(a, claims, f"exo_{EXO_PERIOD_MS}")
     a("")
     a("**Departures from the paper's gains**, on the held joints only (the tested joint q3 runs the")
-    a("paper's gains), as the scenarios state in their comments:")
+    a("paper's gains, or the tuned ones), as the scenarios state in their comments (the mechanism);")
+    a("the `departure` claims above measure what they are for:")
     a("")
     for r in sel:
         case = byname.get(r["name"])
-        if case is None:
+        if case is None or not case.scenario_params:
             continue
         own = load_scenario(case.scenario).controller.params
         given = ", ".join(f"{k} = {v:g}" for k, v in own.items()) or "none"
         a(f"- `{r['name']}` (scenarios/{case.scenario}.toml): {given}.")
     a("")
-    a("The PID's 1.2 N·m·s/rad of D on forearm pronation's 1.4 g·m² rings, and on the wrists' 1 g·m²")
-    a("behind the BLDC driver's 2 ms lag it chatters; the fuzzy SMC's equivalent control and hitting")
-    a("term scale with the firmware's nominal inertia, which on the light forearm and wrist joints")
-    a("leaves less than the hand's unbalanced torque, so that with the paper's gains the wrist sags")
-    a("to its soft limit and SR-5 trips (the scenario files give the measurements).")
-    a("")
     a("**The orthosis stand-in is kept.** The `fsmc_exo_*` cases above rerun [FSMC-exo]'s comparison")
     a("on the orthosis (eq. 21 scaled by 1/3 on q1): they are the orthosis's own firmware/plant")
-    a("comparison of the two controllers, at both control periods and against a PID tuned for that")
-    a("plant, which these exoskeleton cases do not replace.")
+    a("comparison of the two controllers, at both control periods, which these exoskeleton cases do")
+    a("not replace.")
     a("")
     a(f"![[FSMC-exo] on the exoskeleton, {EXO_PERIOD_MS} ms]({rel[f'exo_{EXO_PERIOD_MS}']})")
 
@@ -496,7 +617,7 @@ def write_document(rows: list[dict[str, Any]], figs: dict[str, Path], path: Path
     a("metric definitions: [metrics.md](metrics.md); gains: `rig/presets.py` (`tuned`, and")
     a("the papers' values as `paper`/`fsmc_exo`). Each orthosis comparison runs at the paper")
     a("board's 10 ms control period and at 1 ms (the exoskeleton's at 1 ms only), and every")
-    a("orthosis PID comparison twice: with the paper's gains")
+    a("PID comparison twice: with the paper's gains")
     a("and with the PID tuned for this plant, so that no controller is compared only against a")
     a("baseline that saturates. The plant is not the authors' plant: what must reproduce is the")
     a("ranking and the behaviour. Every claim below is computed from these runs (**holds** or")
