@@ -246,8 +246,12 @@ def _sr5_measure(ticks: np.ndarray, onsets: list[float | None], t: float) -> Out
                                  "at the end point")
 
 
-#: the patient torque held below SR-6's threshold (N.m at q1)
+#: the patient torque held below SR-6's threshold (N.m at q1), reached in SR6_BELOW_RISE_S
 SR6_BELOW_NM = 0.2
+SR6_BELOW_RISE_S = 0.3
+#: the "at" run's ramp through the threshold (N.m/s at q1), for SR6_AT_RISE_S
+SR6_AT_RATE_NM_PER_S = 0.4
+SR6_AT_RISE_S = 1.0
 
 
 def _sr6_setup(sc: Scenario, t: float, level: str) -> None:
@@ -256,9 +260,10 @@ def _sr6_setup(sc: Scenario, t: float, level: str) -> None:
     sc.waypoints = [(0.0, 0.0, 0.0)]
     arm = _lever_arm_m()
     if level == "at":  # a ramp through the limit: 0 -> 0.4 N.m in 1 s
-        params = {"profile": "ramp", "amplitude": 0.4 / arm, "rise": 1.0}
+        params = {"profile": "ramp", "amplitude": SR6_AT_RATE_NM_PER_S * SR6_AT_RISE_S / arm,
+                  "rise": SR6_AT_RISE_S}
     else:  # ramped to SR6_BELOW_NM in 0.3 s and held
-        params = {"profile": "ramp", "amplitude": SR6_BELOW_NM / arm, "rise": 0.3}
+        params = {"profile": "ramp", "amplitude": SR6_BELOW_NM / arm, "rise": SR6_BELOW_RISE_S}
     sc.fixtures.append(FixtureConfig("patient_force", {**params, "direction": [0.0, 1.0, 0.0],
                                                        "start": t}))
 
@@ -285,7 +290,7 @@ def _sr6_measure(ticks: np.ndarray, onsets: list[float | None], t: float) -> Out
     k = _first(ticks, tau > sr6_onset_nm(), t)
     if k is not None:
         return _outcome(ticks, k, f"true |tau_ext1| through {sr6_onset_nm():.3f} N.m at the onset")
-    after = ticks["t"] >= t + 0.3
+    after = ticks["t"] >= t + SR6_BELOW_RISE_S
     held = float(np.count_nonzero(after & (tau > SR6_BELOW_NM * 0.95))) * MS
     invalid = (None if held >= 1.0 else
                f"the torque was held near {SR6_BELOW_NM} N.m for {held:.2f} s, not 1 s")
@@ -353,7 +358,7 @@ REQUIREMENTS = [
         "the first tick at which the true |tau_ext1| exceeds the limit plus the observer's friction "
         "band (0.25 + 0.035 N.m)", 100.0, "latched", 1 << 11,
         (1.0, 1.5), "0.25 N.m (f_hat) for 20 ms", f"a patient torque ramped to {SR6_BELOW_NM} N.m and held",
-        "a patient torque ramped through 0.25 N.m (0.4 N.m/s)",
+        f"a patient torque ramped through 0.25 N.m ({SR6_AT_RATE_NM_PER_S:g} N.m/s)",
         _sr6_setup, _sr6_measure, after=2.0),
     Requirement(
         "SR-7", "Garbage on the link", "a broken cable or a babbling device corrupts the frames",
@@ -773,31 +778,40 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
     per_count = cal["CUR1_AMPS_PER_COUNT"] * 1e3
     limit = cal["INTERACTION_LIMIT_NM"]
     fric = sr6_onset_nm() - limit
+    noise_counts, bow = _sensor_notes(cal)
+    oc = cal["OVERCURRENT_A"]
     lines += ["", "How each stimulus is made and what bounds the deadline:", "",
               "- SR-1: pot1 reads 0 counts (an open wiper) for 2 and for 3 samples; the 3-sample",
               "  debounce plus the link's tick. While a reading is implausible the firmware holds the",
               "  last plausible angle, so that a glitch shorter than the debounce reaches neither the",
-              "  controller nor the observer (before, a 2-sample glitch tripped SR-6).",
+              "  controller nor the observer.",
               "- SR-2: joint 1 locked at 0° while the therapy asks for 20°, so the PID drives the",
               f"  motor towards stall. Below, the supply sags to {_below_supply_v():.2f} V, so that the",
-              "  saturated duty holds the true current at 0.55 A through the locked rotor. The current",
-              f"  sensor reads in {per_count:.1f} mA counts with noise of about 1.5 counts rms, so a",
-              "  rule that restarts its 200 ms at every sample below 0.6 A (or counts down on it) runs",
-              "  late whenever the true current sits just above the threshold (212 ms from the first",
-              "  crossing with the count-down rule). The timer starts at the first sample above 0.6 A",
-              "  and restarts only after 20 ms of samples below it: a true current above 0.6 A trips",
-              "  200 ms (± the noise's few ms) after its first crossing, and one held a few noise",
-              "  widths below (0.55 A) never does. The run has SR-6 off: a locked joint looks like a",
-              "  patient pushing back to the momentum observer, and SR-6 would react first.",
+              f"  saturated duty holds the true current at {BELOW_CURRENT_A:g} A through the locked rotor. "
+              "The current",
+              f"  sensor reads in {per_count:.1f} mA counts with noise of about {noise_counts:.1f} counts "
+              "rms (the",
+              f"  profile's), so a rule that restarts its 200 ms at every sample below {oc:g} A (or counts",
+              "  down on it) runs late whenever the true current sits just above the threshold. The",
+              f"  timer starts at the first sample above {oc:g} A and restarts only after 20 ms of samples",
+              f"  below it: a true current above {oc:g} A trips 200 ms (± the noise's few ms) after its",
+              f"  first crossing, and one held a few noise widths below ({BELOW_CURRENT_A:g} A) never "
+              "does. The run",
+              "  has SR-6 off: a locked joint looks like a patient pushing back to the momentum",
+              "  observer, and SR-6 would react first.",
               "- SR-3: a one-tick bridge fault (DIAG in one SENSOR frame); below, the same run without",
               "  it. The reaction is the link's tick.",
               "- SR-4: SENSOR frames withheld (CLOCK frames carry the time, docs/protocol.md) for one",
               "  tick less than the link timeout and for the timeout; counted in simulated ticks.",
               "- SR-5: a therapy to 1° short of the 40° limit and one to 44°; timed from the true angle",
-              "  crossing 40°. The potentiometer's bow nonlinearity (1 % of full scale) makes the",
-              "  firmware see the limit about 0.2° late, up to 20 ms at the slow end of the approach.",
-              f"- SR-6: a lateral patient force at the head, ramped to {SR6_BELOW_NM} N·m at q1 in 0.3 s",
-              "  and held, and ramped through the limit at 0.4 N·m/s. The momentum observer does not",
+              f"  crossing 40°. The potentiometer's bow nonlinearity ({bow * 100:g} % of full scale) "
+              "makes the",
+              "  firmware see the limit late ([E] about 0.2°, up to 20 ms at the slow end of the",
+              "  approach).",
+              f"- SR-6: a lateral patient force at the head, ramped to {SR6_BELOW_NM} N·m at q1 in "
+              f"{SR6_BELOW_RISE_S:g} s",
+              f"  and held, and ramped through the limit at {SR6_AT_RATE_NM_PER_S:g} N·m/s. The momentum "
+              "observer does not",
               f"  model the gearbox's Coulomb friction ({fric * 1e3:.0f} mN·m at the joint, the firmware's",
               "  MODEL_FRIC_C): with the head held still, friction carries up to that much of the",
               "  patient's torque unseen. So the rule can at best guarantee a reaction from the limit",
@@ -813,6 +827,17 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
     if exo_results is not None:
         lines += _exo_lines(exo_results)
     docstamp.write(path, "\n".join(lines), "rig.safety")
+
+
+def _sensor_notes(cal: dict[str, float]) -> tuple[float, float]:
+    """(the current sensor's noise in counts rms, the potentiometer's bow, fraction of full scale),
+    from the default profile: the noise at the sensor's output over its sensitivity, in counts."""
+    from virtual_device.sensors import CurrentSensorParams, PotParams
+
+    prof = load_profile()
+    cs = CurrentSensorParams.from_profile(prof)
+    return (cs.noise / cs.sensitivity / cal["CUR1_AMPS_PER_COUNT"],
+            PotParams.from_profile(prof).nonlinearity)
 
 
 def _results_table(results: list[dict[str, Any]]) -> list[str]:

@@ -212,3 +212,37 @@ def test_the_document_text_of_both_devices() -> None:
     exo = b.split(EXO_SECTION)[1]
     assert all(f"| {r.sr} {r.title} |" in exo for r in _exo_requirements())
     assert "- SR-2: not applicable: no current sensor" in exo and "- SR-3: not applicable" in exo
+
+
+def test_the_documents_constants_are_read_from_the_profile(monkeypatch: pytest.MonkeyPatch,
+                                                           tmp_path: Path) -> None:
+    """The stimulus notes quote the current sensor's noise, the pot's bow and the stimuli's own
+    constants as the run used them: another profile's values, another text (no typed number)."""
+    import rig.safety as safety
+    from virtual_device import load_profile as real_load
+
+    row = {"sr": "SR-1", "threshold": "t", "stimulus_below": "b", "stimulus_at": "a", "onset_s": 1.0,
+           "reaction_ms": 3.0, "deadline_ms": 5.0, "false_trip_free": True, "passed": True}
+    doc = tmp_path / "safety.md"
+    safety.write_document([row], doc)
+    text = doc.read_text()
+    assert "noise of about 1.5 counts rms" in text  # 1.8 mV / (0.1 V/A) / 12.2 mA
+    assert "bow nonlinearity (1 % of full scale)" in text
+    assert "212 ms" not in text  # a measurement of a rule the firmware no longer has
+    assert f"ramped to {safety.SR6_BELOW_NM} N·m at q1 in {safety.SR6_BELOW_RISE_S:g} s" in text
+    assert f"at {safety.SR6_AT_RATE_NM_PER_S:g} N·m/s" in text
+
+    def noisier(name: str | None = None):  # type: ignore[no-untyped-def]
+        prof = real_load() if name is None else real_load(name)
+        number = prof.number
+
+        def patched(key: str, *a, **k):  # type: ignore[no-untyped-def]
+            v = number(key, *a, **k)
+            return 2 * v if key in ("current_sensor.noise", "potentiometer.nonlinearity") else v
+        monkeypatch.setattr(prof, "number", patched)
+        return prof
+
+    monkeypatch.setattr(safety, "load_profile", noisier)
+    safety.write_document([row], doc)
+    text = doc.read_text()
+    assert "noise of about 2.9 counts rms" in text and "bow nonlinearity (2 % of full scale)" in text
