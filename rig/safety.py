@@ -771,7 +771,11 @@ def write_document(results: list[dict[str, Any]], path: Path = DOC, seed: int = 
         lines.append(f"| {r.sr} {r.title} | {_cell(r.hazard)} | {_cell(r.detection)} | {_cell(r.onset)} "
                      f"| safe state, fault bit "
                      f"0x{r.fault_bit:04x} | {r.deadline_ms:g} ms | {r.latched} |")
-    lines += ["", "## Results", "", *_results_table(results)]
+    lines += ["", "## Results", "", *_results_table(results), "",
+              "`rig verify-safety --json` gives each row as "
+              + ", ".join(f"`{k}`" for k in JSON_KEYS) + ": `threshold` is",
+              "what the two runs bracket, `false_trip_free` that the firmware did not react below it nor",
+              "at or before the hazard's onset, and the command exits 1 when a requirement fails."]
     failed = [r for r in results if not r["passed"]]
     if failed:
         lines += ["", "Failures:", ""] + [f"- {r['sr']}: {r['message']}" for r in failed]

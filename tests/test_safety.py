@@ -246,3 +246,13 @@ def test_the_documents_constants_are_read_from_the_profile(monkeypatch: pytest.M
     safety.write_document([row], doc)
     text = doc.read_text()
     assert "noise of about 2.9 counts rms" in text and "bow nonlinearity (2 % of full scale)" in text
+
+
+def test_the_document_names_the_json_fields(tmp_path: Path) -> None:
+    from rig.safety import JSON_KEYS, write_document
+
+    doc = tmp_path / "safety.md"
+    write_document([], doc)
+    text = " ".join(doc.read_text().split())
+    assert "`rig verify-safety --json` gives each row as " + ", ".join(f"`{k}`" for k in JSON_KEYS) in text
+    assert "`false_trip_free` that the firmware did not react below it" in text
