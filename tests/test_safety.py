@@ -256,3 +256,31 @@ def test_the_document_names_the_json_fields(tmp_path: Path) -> None:
     text = " ".join(doc.read_text().split())
     assert "`rig verify-safety --json` gives each row as " + ", ".join(f"`{k}`" for k in JSON_KEYS) in text
     assert "`false_trip_free` that the firmware did not react below it" in text
+
+
+def test_the_requirements_state_the_thresholds_the_firmware_gets() -> None:
+    """docs/safety.md's requirement table is typed as the specification; each number in it must be
+    the one the firmware is told at the handshake (the profile's calibration, the default
+    scenario's CONFIG), or the document specifies one rule and verifies another."""
+    from rig.safety import calibration, sr6_onset_nm
+    from rig.scenario import DEFAULT_SCENARIO, load_scenario
+
+    cal, fw = calibration(), load_scenario(DEFAULT_SCENARIO).firmware
+    req = {r.sr: r for r in REQUIREMENTS}
+    lim = cal["INTERACTION_LIMIT_NM"]
+    expected = {
+        "SR-1": [f"within {cal['POT_RAIL_MARGIN']:g} counts", f"|I| > {cal['CURRENT_MAX_A']:g} A"],
+        "SR-2": [f"|I| > {cal['OVERCURRENT_A']:g} A", f"for {cal['OVERCURRENT_MS']:g} ms",
+                 f"exceeds {cal['OVERCURRENT_A']:g} A"],
+        "SR-4": [f"link timeout ({fw.link_timeout_ms:g} ms", f"a {fw.link_timeout_ms:g}-tick silence"],
+        "SR-5": [f"q1 +-{cal['Q1_MAX_DEG']:g} deg, q2 +-{cal['Q2_MAX_DEG']:g} deg",
+                 f"exceeds {cal['Q1_MAX_DEG']:g} deg"],
+        "SR-6": [f"|f_hat| > {lim:g} N.m", f"for {cal['INTERACTION_MS']:g} ms",
+                 f"({lim:g} + {sr6_onset_nm() - lim:.3f} N.m)"],
+        "SR-7": [f"{fw.bad_frame_limit} consecutive bad frames"],
+    }
+    for sr, parts in expected.items():
+        r = req[sr]
+        text = " ".join((r.detection, r.onset, r.threshold))
+        missing = [p for p in parts if p not in text]
+        assert not missing, f"{sr}: {missing} not in {text!r}"
