@@ -147,6 +147,16 @@ def test_a_reaction_before_the_onset_is_a_false_trip() -> None:
     assert "1.990 s" in why and "before the hazard's onset at 2.000 s" in why and "false trip" in why
 
 
+def test_a_reaction_at_the_onset_tick_is_a_false_trip() -> None:
+    """A command answering tick k applies from tick k+1: the earliest reaction to a hazard is one
+    tick after its onset, so a safe state already at the onset's tick (0 ms) came from before it."""
+    passed, quiet, ms, why = judge(SR2, QUIET, at(2.0))
+    assert not passed and not quiet and ms is None
+    assert "at the hazard's onset at 2.000 s" in why and "false trip" in why
+    passed, quiet, ms, why = judge(SR2, QUIET, at(2.001))  # one tick: the earliest possible
+    assert passed and quiet and ms == pytest.approx(1.0) and why == ""
+
+
 def test_a_reaction_below_the_threshold_fails() -> None:
     below = Outcome(onset_s=None, safe_s=2.5, safe_bits=SR2.fault_bit, stimulus="0.550 A held 1.2 s")
     passed, quiet, _, why = judge(SR2, below, at(2.2))
@@ -202,3 +212,75 @@ def test_the_document_text_of_both_devices() -> None:
     exo = b.split(EXO_SECTION)[1]
     assert all(f"| {r.sr} {r.title} |" in exo for r in _exo_requirements())
     assert "- SR-2: not applicable: no current sensor" in exo and "- SR-3: not applicable" in exo
+
+
+def test_the_documents_constants_are_read_from_the_profile(monkeypatch: pytest.MonkeyPatch,
+                                                           tmp_path: Path) -> None:
+    """The stimulus notes quote the current sensor's noise, the pot's bow and the stimuli's own
+    constants as the run used them: another profile's values, another text (no typed number)."""
+    import rig.safety as safety
+    from virtual_device import load_profile as real_load
+
+    row = {"sr": "SR-1", "threshold": "t", "stimulus_below": "b", "stimulus_at": "a", "onset_s": 1.0,
+           "reaction_ms": 3.0, "deadline_ms": 5.0, "false_trip_free": True, "passed": True}
+    doc = tmp_path / "safety.md"
+    safety.write_document([row], doc)
+    text = doc.read_text()
+    assert "noise of about 1.5 counts rms" in text  # 1.8 mV / (0.1 V/A) / 12.2 mA
+    assert "bow nonlinearity (1 % of full scale)" in text
+    assert "212 ms" not in text  # a measurement of a rule the firmware no longer has
+    assert f"ramped to {safety.SR6_BELOW_NM} N·m at q1 in {safety.SR6_BELOW_RISE_S:g} s" in text
+    assert f"at {safety.SR6_AT_RATE_NM_PER_S:g} N·m/s" in text
+
+    def noisier(name: str | None = None):  # type: ignore[no-untyped-def]
+        prof = real_load() if name is None else real_load(name)
+        number = prof.number
+
+        def patched(key: str, *a, **k):  # type: ignore[no-untyped-def]
+            v = number(key, *a, **k)
+            return 2 * v if key in ("current_sensor.noise", "potentiometer.nonlinearity") else v
+        monkeypatch.setattr(prof, "number", patched)
+        return prof
+
+    monkeypatch.setattr(safety, "load_profile", noisier)
+    safety.write_document([row], doc)
+    text = doc.read_text()
+    assert "noise of about 2.9 counts rms" in text and "bow nonlinearity (2 % of full scale)" in text
+
+
+def test_the_document_names_the_json_fields(tmp_path: Path) -> None:
+    from rig.safety import JSON_KEYS, write_document
+
+    doc = tmp_path / "safety.md"
+    write_document([], doc)
+    text = " ".join(doc.read_text().split())
+    assert "`rig verify-safety --json` gives each row as " + ", ".join(f"`{k}`" for k in JSON_KEYS) in text
+    assert "`false_trip_free` that the firmware did not react below it" in text
+
+
+def test_the_requirements_state_the_thresholds_the_firmware_gets() -> None:
+    """docs/safety.md's requirement table is typed as the specification; each number in it must be
+    the one the firmware is told at the handshake (the profile's calibration, the default
+    scenario's CONFIG), or the document specifies one rule and verifies another."""
+    from rig.safety import calibration, sr6_onset_nm
+    from rig.scenario import DEFAULT_SCENARIO, load_scenario
+
+    cal, fw = calibration(), load_scenario(DEFAULT_SCENARIO).firmware
+    req = {r.sr: r for r in REQUIREMENTS}
+    lim = cal["INTERACTION_LIMIT_NM"]
+    expected = {
+        "SR-1": [f"within {cal['POT_RAIL_MARGIN']:g} counts", f"|I| > {cal['CURRENT_MAX_A']:g} A"],
+        "SR-2": [f"|I| > {cal['OVERCURRENT_A']:g} A", f"for {cal['OVERCURRENT_MS']:g} ms",
+                 f"exceeds {cal['OVERCURRENT_A']:g} A"],
+        "SR-4": [f"link timeout ({fw.link_timeout_ms:g} ms", f"a {fw.link_timeout_ms:g}-tick silence"],
+        "SR-5": [f"q1 +-{cal['Q1_MAX_DEG']:g} deg, q2 +-{cal['Q2_MAX_DEG']:g} deg",
+                 f"exceeds {cal['Q1_MAX_DEG']:g} deg"],
+        "SR-6": [f"|f_hat| > {lim:g} N.m", f"for {cal['INTERACTION_MS']:g} ms",
+                 f"({lim:g} + {sr6_onset_nm() - lim:.3f} N.m)"],
+        "SR-7": [f"{fw.bad_frame_limit} consecutive bad frames"],
+    }
+    for sr, parts in expected.items():
+        r = req[sr]
+        text = " ".join((r.detection, r.onset, r.threshold))
+        missing = [p for p in parts if p not in text]
+        assert not missing, f"{sr}: {missing} not in {text!r}"
