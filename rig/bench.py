@@ -20,11 +20,12 @@ from firmware_link.framing import encode_frame
 from firmware_link.links import PtyLink
 from rig import docstamp
 from rig.loop import Run, build_fixtures
+from rig.errors import FirmwareError
 from rig.processes import FirmwareProcess, build_firmware, resolve_firmware
 from rig.recorder import TICK_STRUCT, Recorder
 from rig.scenario import DEFAULT_SCENARIO, load_scenario
 from sim import Plant
-from virtual_device import VirtualDevice, load_profile
+from virtual_device import VirtualDevice, device_spec, load_profile
 
 N_MICRO = 5000
 #: the real-time summary keys the JSON carries at its top (the rest is in ``realtime_detail``)
@@ -122,6 +123,26 @@ def _rss_kib() -> int:
 
 #: the exoskeleton's scenario the bench times
 EXO_SCENARIO = "exo_shoulder_rotation"
+
+
+def exo_refusal(firmware: str | None) -> str | None:
+    """Why ``firmware`` cannot run the exoskeleton's scenario, or None. Only an emulated ARM
+    target (``qemu``, ``qemu-uart``, ``PATH.elf``: rig/targets.py) is asked, without building:
+    its build is the 2-joint orthosis's, and resolve_firmware says so for the 7-joint device. A
+    native firmware that fails to build still fails the bench."""
+    from firmware_link.devicecat import DeviceSpec
+    from rig import targets
+
+    if not targets.is_target(firmware):
+        return None
+    profile = load_profile(load_scenario(EXO_SCENARIO).profile)
+    spec = device_spec(profile)
+    build_for: Any = DeviceSpec(*spec) if "torque" in spec.drives else len(profile.joints)
+    try:
+        resolve_firmware(firmware, build_for)
+    except FirmwareError as err:
+        return str(err)
+    return None
 
 
 def _lockstep_rtf(
@@ -345,7 +366,11 @@ def run_bench(
         # tier asked for, and in process
         exo = load_scenario(EXO_SCENARIO)
         exo.duration = min(seconds, exo.duration)
-        extra["exo_real_time_factor"], _ = _lockstep_rtf(exo, firmware, tmp_p, "exo")
+        why = exo_refusal(firmware)
+        if why is None:
+            extra["exo_real_time_factor"], _ = _lockstep_rtf(exo, firmware, tmp_p, "exo")
+        else:  # the ARM build under QEMU is the orthosis's (docs/qemu.md)
+            extra["exo_skipped"] = why
         extra["exo_inproc_real_time_factor"], _ = _lockstep_rtf(exo, "inproc", tmp_p, "exo-inproc")
         rtf10, _ = _lockstep_rtf(sc10, firmware, tmp_p, "period10")
         extra["real_time_factor_10ms"] = rtf10
@@ -394,6 +419,7 @@ def run_bench(
         scp.duration = 3.0
         extra["profile"] = _profile(scp, firmware, tmp_p)
     result = {
+        "firmware": firmware or "native",
         "machine": {
             "cpus": os.cpu_count(),
             "processor": platform.processor() or platform.machine(),
@@ -470,6 +496,12 @@ def write_performance_doc(r: dict[str, Any], path: Path) -> None:
             f"- The 7-joint exoskeleton (`{EXO_SCENARIO}`, docs/exoskeleton.md): "
             f"{r['exo_real_time_factor']:.1f}× real time over the pty, "
             f"{r['exo_inproc_real_time_factor']:.1f}× in process (goals ≥ 10× and ≥ 20×)."
+        )
+    elif "exo_skipped" in r:
+        lines.append(
+            f"- The 7-joint exoskeleton (`{EXO_SCENARIO}`): "
+            f"{r['exo_inproc_real_time_factor']:.1f}× in process; not timed on `{r.get('firmware')}`: "
+            f"{r['exo_skipped']}."
         )
     if "real_time_factor_10ms" in r:
         lines.append(
@@ -592,8 +624,8 @@ def realtime_lines(rt: dict[str, Any]) -> list[str]:
 def format_bench(r: dict[str, Any]) -> str:
     lines = [
         f"machine: {r['machine']['cpus']} CPUs, {r['machine']['processor']}, Python {r['machine']['python']}",
-        f"lockstep loop: {r['loop_us_per_tick']:.1f} us/tick over {r['sim_seconds']:.0f} s simulated "
-        f"= {r['real_time_factor']:.1f}x real time",
+        f"lockstep loop, firmware {r.get('firmware', 'native')}: {r['loop_us_per_tick']:.1f} us/tick over "
+        f"{r['sim_seconds']:.1f} s simulated = {r['real_time_factor']:.1f}x real time",
         f"floor: {r['floor_us_per_tick']:.1f} us/tick (PyBullet step {r['floor_us']['pybullet_step']:.1f} + "
         f"pty echo {r['floor_us']['pty_echo_round_trip']:.1f}: {r['floor_us']['pty_echo_before_loop']:.1f} "
         f"before the loop, {r['floor_us']['pty_echo_after_loop']:.1f} after); "
@@ -610,6 +642,12 @@ def format_bench(r: dict[str, Any]) -> str:
             if k not in ("loop", "loop_cpu"):
                 lines.append(f"  {v:8.1f}  {k}")
         lines.append(f"  (the loop in CPU time: {st['loop_cpu']:.1f} us a tick)")
+    if "exo_real_time_factor" in r:
+        lines.append(f"exoskeleton ({EXO_SCENARIO}): {r['exo_real_time_factor']:.1f}x real time on "
+                     f"{r.get('firmware', 'native')}, {r['exo_inproc_real_time_factor']:.1f}x in process")
+    elif "exo_skipped" in r:
+        lines.append(f"exoskeleton: not timed on {r.get('firmware')} ({r['exo_skipped']}); "
+                     f"{r['exo_inproc_real_time_factor']:.1f}x in process")
     for key in ("realtime_detail", "realtime_fifo_detail"):
         if r.get(key):
             lines.append(f"real time ({key.removesuffix('_detail')}):")

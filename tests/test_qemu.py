@@ -402,3 +402,27 @@ def test_the_run_header_names_the_link_that_is_opened() -> None:
     assert _link_shown(None, "can") == "can"
     assert _link_shown("inproc", "pty").startswith("inproc")
     assert _link_shown("native", "dgram") == "dgram"  # refused by the run itself, with its reason
+
+
+def test_the_bench_says_why_the_exoskeleton_is_not_timed_on_the_arm_binary() -> None:
+    """The ARM build is the 2-joint orthosis's: `rig bench --firmware qemu` must not stop at the
+    7-joint exoskeleton's measurement; it says why that one is not made (no QEMU needed to know)."""
+    from rig.bench import exo_refusal
+
+    for target in ("qemu", "qemu-uart", "some/app.elf"):
+        why = exo_refusal(target)
+        assert why is not None and "2-joint" in why and "7-joint" in why, (target, why)
+    assert exo_refusal(None) is None and exo_refusal("inproc") is None
+
+
+@needs_qemu
+def test_rig_bench_runs_on_the_arm_binary(elf: Path) -> None:
+    """`rig bench --firmware qemu`, the issue's measurement, runs through and names its firmware."""
+    from rig.bench import format_bench, run_bench
+
+    r = run_bench(seconds=0.3, firmware="qemu", realtime_seconds=0, rss_minutes=0, doc=None)
+    assert r["firmware"] == "qemu" and r["real_time_factor"] > 0
+    assert "exo_real_time_factor" not in r and "7-joint" in r["exo_skipped"]
+    assert r["exo_inproc_real_time_factor"] > 0  # the in-process tier still times the exoskeleton
+    out = format_bench(r)
+    assert "firmware qemu" in out.splitlines()[1] and "exoskeleton: not timed on qemu" in out
