@@ -353,3 +353,25 @@ def test_sigint_to_the_campaign_ends_every_run_and_keeps_the_table(tmp_path: Pat
         return found
 
     assert not ours()
+
+
+def test_unset_removes_a_whole_section_of_the_base(tmp_path: Path) -> None:
+    """A fault matrix on a base whose [[criteria]] judge the healthy therapy (the exoskeleton's
+    held joints, "the firmware stays in control") needs them gone: `unset = ["criteria"]` removes
+    the section, as `unset = ["pass.max_rmse_deg"]` removes a field; a section the base does not
+    have is still refused."""
+    from rig.campaign.spec import write_run_scenario
+    from rig.errors import RigError
+    from rig.scenario import load_scenario
+
+    body = ('[campaign]\nname = "exo"\nscenario = "exo_shoulder_rotation"\nseeds = [1]\n'
+            'unset = ["criteria", "scenario.description"]\n'
+            '[[axis]]\nfaults = [{{spec = "link:burst", length = 0.2, expect = "SR-4"}}]\nonsets = [1.0]\nafter = 1.0\n')
+    assert load_scenario("exo_shoulder_rotation").criteria  # the base has some
+    camp = load_campaign(_campaign_file(tmp_path, body=body))
+    sc = load_scenario(write_run_scenario(camp, camp.runs[0], tmp_path / "run"))
+    assert sc.criteria == [] and sc.faults and sc.duration == pytest.approx(2.0)
+    other = tmp_path / "other"
+    other.mkdir()
+    with pytest.raises(RigError, match=r"campaign.unset\[0\]: 'fixtures' is not a field"):
+        load_campaign(_campaign_file(other, body=body.replace('"criteria", ', '"fixtures", ')))

@@ -150,10 +150,11 @@ def _resolve_base(path: Path, name: Any) -> Path:
 
 
 def _dotted(field_: str) -> list[str]:
-    """``seed`` / ``duration`` are short for ``scenario.seed`` / ``scenario.duration``."""
+    """``seed`` / ``duration`` are short for ``scenario.seed`` / ``scenario.duration``; a section's
+    name alone (``criteria``, ``fixtures``, ``faults``, ...) is that whole section."""
     parts = field_.split(".")
     if len(parts) == 1:
-        return ["scenario", parts[0]]
+        return [parts[0]] if parts[0] in SECTIONS else ["scenario", parts[0]]
     return parts
 
 
