@@ -229,8 +229,11 @@ def test_inproc_and_pty_campaign_verdicts_agree(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow  # a LocalCluster starts its scheduler and worker processes: ~25 s on a loaded machine
-def test_local_cluster_gives_the_same_table(tmp_path: Path) -> None:
-    """--cluster local (Dask LocalCluster): the same sample, the same table, order aside; no orphans."""
+def test_local_cluster_gives_the_same_table(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """--cluster local (Dask LocalCluster): the same sample, the same table, order aside; no orphans;
+    and Dask's own start-up and shut-down chatter (INFO) does not bury the campaign's progress."""
+    import logging
+
     pytest.importorskip("dask.distributed")
     path = _campaign_file(tmp_path)
     local = run_campaign(load_campaign(path), tmp_path / "local", workers=2, sample=2, sample_seed=1)
@@ -241,6 +244,9 @@ def test_local_cluster_gives_the_same_table(tmp_path: Path) -> None:
     b = {r["id"]: {k: v for k, v in r.items() if k not in skip} for r in dask.rows}
     assert len(a) == 2 and a == b
     assert not _children()
+    chatter = [r.getMessage() for r in caplog.records
+               if r.name.startswith("distributed") and r.levelno < logging.WARNING]
+    assert not chatter, chatter[:3]
     # a run that outlives its limit on the cluster is killed with its session and fails with the reason
     slow = tmp_path / "slow"
     slow.mkdir()

@@ -263,6 +263,29 @@ def run_dask(tasks: list[Task], cluster: str, workers: int, firmware: str,
         raise RigError("--cluster needs Dask distributed: pip install 'orthosis-hil[campaign]' "
                        "(or pip install 'dask[distributed]')") from None
     dist: Any = dd  # Dask's API is not typed throughout
+    with _quiet_dask():
+        _run_dask(dist, tasks, cluster, workers, firmware, on_done)
+
+
+@contextlib.contextmanager
+def _quiet_dask() -> Any:
+    """Dask's loggers come configured at INFO (its config's ``logging.distributed: info``), and its
+    records reach the rig's stderr handler: two dozen lines of scheduler and nanny start-up and
+    shut-down around the progress. Keep its warnings and errors; ``rig -v`` keeps everything."""
+    import logging
+
+    dask_log = logging.getLogger("distributed")
+    before = dask_log.level
+    if not logging.getLogger("rig").isEnabledFor(logging.DEBUG):
+        dask_log.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        dask_log.setLevel(before)
+
+
+def _run_dask(dist: Any, tasks: list[Task], cluster: str, workers: int, firmware: str,
+              on_done: Callable[[Task, str | None, float], None]) -> None:
     lc = None
     if cluster == "local":
         lc = dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
