@@ -132,6 +132,13 @@ def test_local_campaign_table_resume_and_report(tmp_path: Path, capsys: pytest.C
     assert "angles.png" in text and "run.mcap" in text  # the worst run, linked to its log and figures
     assert "fault × onset" in text and "pot1:open" in text and "SR-1" in text
     assert cov is not None and "| `pot1:open` | SR-1 |" in cov.read_text()
+    # the worst runs, drawn by the pytest plugin's report code (rig/report.py), one section each
+    worst = (out / "worst_runs.html").read_text()
+    assert "<table id='summary'" in worst and worst.count("<section id='t-") == 4
+    first = rows[0]["id"]
+    assert f"href='worst_runs.html#t-{first}" in text and f"<section id='t-{first}" in worst
+    assert "safe state within 5 ms" in worst and "angles.png" in worst and "rmse_deg" in worst
+    assert "seed 1" in worst and "pot1:open@0.15s" in worst  # the run's title: its configuration
     assert not _children()
 
 

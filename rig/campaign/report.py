@@ -7,6 +7,10 @@ the same parameters), and the worst runs, linked to their logs and to the
 figures drawn for them here (rig/figures.py, the same figures as ``rig run``
 and the pytest plugin's report).
 
+The worst runs also get a page of their own, ``worst_runs.html``, written by the
+pytest plugin's report code (rig/report.py ``write_html``): each run a section with
+its configuration, metrics, expectation and figures, as a HIL test's run is shown.
+
 With ``--coverage FILE.md`` it also writes the safety coverage matrix as
 Markdown (docs/safety-coverage.md for campaigns/safety_matrix.toml): for
 every fault, the requirement expected to catch it, which one did, within
@@ -211,6 +215,82 @@ def _run_figures(r: dict[str, Any]) -> list[Path]:
         return have
     lg = read_log(Path(log))
     return write_figures(lg, fig_dir, r["id"]) if len(lg) else []
+
+
+def _run_config(r: dict[str, Any]) -> dict[str, Any]:
+    """The run's configuration as the pytest plugin's report shows it (rig/hil.py's ``config``),
+    from the scenario the campaign wrote for it; {} when that file is gone."""
+    import tomllib
+
+    log = r.get("log")
+    path = Path(log).parent / "scenario.toml" if log else None
+    try:
+        data = tomllib.loads(path.read_text()) if path is not None else {}
+    except (OSError, tomllib.TOMLDecodeError):
+        return {}
+    scn, ctl = data.get("scenario", {}), data.get("controller", {})
+    if not isinstance(scn.get("duration"), (int, float)):
+        return {}
+    return {"scenario": scn.get("name"), "controller": ctl.get("name", "PID"),
+            "preset": ctl.get("preset", "tuned"), "params": dict(ctl.get("params", {})),
+            "seed": scn.get("seed", 0), "duration_s": scn.get("duration"),
+            "faults": [f.get("spec", "?") for f in data.get("faults", [])],
+            "patient": "; ".join(str(f.get("type")) for f in data.get("fixtures", [])
+                                 if str(f.get("type", "")).startswith("patient"))}
+
+
+def _per_joint(r: dict[str, Any], name: str) -> list[Any] | None:
+    vals = []
+    j = 1
+    while f"{name}_{j}" in r:
+        vals.append(r[f"{name}_{j}"])
+        j += 1
+    return vals or None
+
+
+def _expect_check(r: dict[str, Any]) -> dict[str, Any] | None:
+    """The run's expectation as a check of the plugin's report (rig/hil.py ``Check``)."""
+    exp = r.get("expect")
+    if not exp or exp == "none":
+        return None
+    react, dl = r.get("reaction_ms"), r.get("deadline_ms")
+    ok = r.get("verdict") == "pass"
+    if exp == "rig":
+        text, margin = "the rig reports the stopped firmware", "reported" if ok else str(r.get("end"))
+    else:
+        within = f" within {_fmt(dl)} ms" if dl is not None else ""
+        text = f"{exp} puts the firmware in the safe state{within}"
+        margin = ("no reaction" if react is None else
+                  f"{_fmt(react)} ms of {_fmt(dl)} ms, by {r.get('caught_by') or '?'}")
+    return {"kind": "expect", "text": text, "passed": ok, "value": react, "limit": dl, "unit": "ms",
+            "margin": margin, "t": r.get("onset_s"), "figure": None, "run": 0}
+
+
+def write_worst_runs(out_dir: Path, worst: list[dict[str, Any]], figures: int, title: str) -> Path:
+    """``out_dir/worst_runs.html``: the worst runs through the pytest plugin's report code."""
+    from rig.report import TestEntry, write_html
+
+    entries = []
+    for i, r in enumerate(worst):
+        verdict = str(r.get("verdict"))
+        metrics: dict[str, Any] = {k: v for k, v in (
+            ("rmse_deg", _per_joint(r, "rmse_deg")), ("max_err_deg", _per_joint(r, "max_err_deg")),
+            ("energy_j", _per_joint(r, "energy_j")),
+            ("chattering_tv_per_s", _per_joint(r, "chattering_tv_per_s")),
+            ("safe_ticks", r.get("safe_ticks")), ("ticks", r.get("ticks")), ("sim_seconds", r.get("sim_s")),
+            ("firmware_exit_text", r.get("firmware_exit")), ("error", r.get("error"))) if v is not None}
+        if r.get("log"):
+            metrics["log"] = r["log"]
+        reason = r.get("reason") or ""
+        metrics["failures"] = [w for w in reason.split("; ") if w]
+        check = _expect_check(r)
+        run = {"index": i + 1, "config": _run_config(r), "metrics": metrics,
+               "figures": [str(f) for f in _run_figures(r)] if i < figures else [],
+               "checks": [check] if check else []}
+        outcome = {"pass": "passed", "fail": "failed"}.get(verdict, "error")
+        entries.append(TestEntry(nodeid=f"{r['id']} {r.get('params', '')}", outcome=outcome,
+                                 message=reason, runs=[run], duration=r.get("wall_s")))
+    return write_html(out_dir / "worst_runs.html", entries, f"{title}: the worst {len(worst)} runs")
 
 
 def coverage(rows: list[dict[str, Any]], manifest: dict[str, Any]) -> list[dict[str, Any]]:
@@ -427,17 +507,25 @@ def write_report(out_dir: Path, coverage_md: Path | None = None,
                "RMSE of q1.</p><table><tr><th>id</th><th>verdict</th><th>parameters</th>"
                "<th>rmse q1 (deg)</th>"
                "<th>reason</th><th>log and figures</th></tr>")
-    for i, r in enumerate(_worst(rows)):
+    worst = _worst(rows)
+    from rig.report import TestEntry
+
+    for i, r in enumerate(worst):
         links = []
         if r.get("log") and Path(r["log"]).is_file():
             links.append(f"<a href='{_e(os.path.relpath(r['log'], out_dir))}'>run.mcap</a>")
         for f in _run_figures(r) if i < figures else []:
             links.append(f"<a href='{_e(os.path.relpath(f, out_dir))}'>{_e(f.stem)}</a>")
-        out.append(f"<tr><td>{_e(r['id'])}</td><td class='{_e(r.get('verdict'))}'>{_e(r.get('verdict'))}</td>"
+        anchor = TestEntry(nodeid=f"{r['id']} {r.get('params', '')}", outcome="").anchor
+        out.append(f"<tr><td><a href='worst_runs.html#{_e(anchor)}'>{_e(r['id'])}</a></td>"
+                   f"<td class='{_e(r.get('verdict'))}'>{_e(r.get('verdict'))}</td>"
                    f"<td>{_e(r.get('params'))}</td><td>{_e(_fmt(r.get('rmse_deg_1')))}</td>"
                    f"<td style='text-align:left'>{_e(r.get('reason') or '')}</td>"
                    f"<td>{' '.join(links)}</td></tr>")
-    out.append("</table></body></html>")
+    out.append("</table><p>Each run in full (configuration, metrics, expectation, figures), as the "
+               "pytest plugin's report shows a test's run: <a href='worst_runs.html'>worst_runs.html</a>.</p>"
+               "</body></html>")
+    write_worst_runs(out_dir, worst, figures, name)
     path = out_dir / "report.html"
     path.write_text("\n".join(out))
     cov_path = write_coverage_md(cov, manifest, rows, coverage_md, out_dir) if coverage_md and cov else None
