@@ -19,8 +19,8 @@ from firmware_link import FrameDecoder, load_catalogue
 from firmware_link.framing import encode_frame
 from firmware_link.links import PtyLink
 from rig import docstamp
-from rig.loop import Run, build_fixtures
 from rig.errors import FirmwareError
+from rig.loop import Run, build_fixtures
 from rig.processes import FirmwareProcess, build_firmware, resolve_firmware
 from rig.recorder import TICK_STRUCT, Recorder
 from rig.scenario import DEFAULT_SCENARIO, load_scenario

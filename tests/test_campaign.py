@@ -379,7 +379,8 @@ def test_unset_removes_a_whole_section_of_the_base(tmp_path: Path) -> None:
 
     body = ('[campaign]\nname = "exo"\nscenario = "exo_shoulder_rotation"\nseeds = [1]\n'
             'unset = ["criteria", "scenario.description"]\n'
-            '[[axis]]\nfaults = [{{spec = "link:burst", length = 0.2, expect = "SR-4"}}]\nonsets = [1.0]\nafter = 1.0\n')
+            '[[axis]]\nfaults = [{{spec = "link:burst", length = 0.2, expect = "SR-4"}}]\n'
+            'onsets = [1.0]\nafter = 1.0\n')
     assert load_scenario("exo_shoulder_rotation").criteria  # the base has some
     camp = load_campaign(_campaign_file(tmp_path, body=body))
     sc = load_scenario(write_run_scenario(camp, camp.runs[0], tmp_path / "run"))
