@@ -435,7 +435,8 @@ def _add_campaign_parser(sub: Any) -> None:
     cp.add_argument("--sample", type=int, default=None, metavar="N", help="run a seeded sample of N runs")
     cp.add_argument("--seed", type=int, default=None, metavar="S", help="the sample's seed (default 0)")
     cp.add_argument("--firmware", default="inproc",
-                    help="the tier: 'inproc' (default, docs/tiers.md), 'native', 'native-asan' or a binary")
+                    help="the tier: 'inproc' (default, docs/tiers.md), 'native', 'native-asan', "
+                         "'qemu' (the ARM binary under QEMU, docs/qemu.md) or a binary")
     cp.add_argument("--csv", action="store_true", help="also write results.csv")
     cp.add_argument("--coverage", default=None, metavar="FILE.md",
                     help="report: also write the safety coverage matrix as Markdown "
