@@ -132,6 +132,13 @@ def test_local_campaign_table_resume_and_report(tmp_path: Path, capsys: pytest.C
     assert "angles.png" in text and "run.mcap" in text  # the worst run, linked to its log and figures
     assert "fault × onset" in text and "pot1:open" in text and "SR-1" in text
     assert cov is not None and "| `pot1:open` | SR-1 |" in cov.read_text()
+    # the worst runs, drawn by the pytest plugin's report code (rig/report.py), one section each
+    worst = (out / "worst_runs.html").read_text()
+    assert "<table id='summary'" in worst and worst.count("<section id='t-") == 4
+    first = rows[0]["id"]
+    assert f"href='worst_runs.html#t-{first}" in text and f"<section id='t-{first}" in worst
+    assert "safe state within 5 ms" in worst and "angles.png" in worst and "rmse_deg" in worst
+    assert "seed 1" in worst and "pot1:open@0.15s" in worst  # the run's title: its configuration
     assert not _children()
 
 
@@ -229,8 +236,11 @@ def test_inproc_and_pty_campaign_verdicts_agree(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow  # a LocalCluster starts its scheduler and worker processes: ~25 s on a loaded machine
-def test_local_cluster_gives_the_same_table(tmp_path: Path) -> None:
-    """--cluster local (Dask LocalCluster): the same sample, the same table, order aside; no orphans."""
+def test_local_cluster_gives_the_same_table(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """--cluster local (Dask LocalCluster): the same sample, the same table, order aside; no orphans;
+    and Dask's own start-up and shut-down chatter (INFO) does not bury the campaign's progress."""
+    import logging
+
     pytest.importorskip("dask.distributed")
     path = _campaign_file(tmp_path)
     local = run_campaign(load_campaign(path), tmp_path / "local", workers=2, sample=2, sample_seed=1)
@@ -241,6 +251,9 @@ def test_local_cluster_gives_the_same_table(tmp_path: Path) -> None:
     b = {r["id"]: {k: v for k, v in r.items() if k not in skip} for r in dask.rows}
     assert len(a) == 2 and a == b
     assert not _children()
+    chatter = [r.getMessage() for r in caplog.records
+               if r.name.startswith("distributed") and r.levelno < logging.WARNING]
+    assert not chatter, chatter[:3]
     # a run that outlives its limit on the cluster is killed with its session and fails with the reason
     slow = tmp_path / "slow"
     slow.mkdir()
@@ -353,3 +366,26 @@ def test_sigint_to_the_campaign_ends_every_run_and_keeps_the_table(tmp_path: Pat
         return found
 
     assert not ours()
+
+
+def test_unset_removes_a_whole_section_of_the_base(tmp_path: Path) -> None:
+    """A fault matrix on a base whose [[criteria]] judge the healthy therapy (the exoskeleton's
+    held joints, "the firmware stays in control") needs them gone: `unset = ["criteria"]` removes
+    the section, as `unset = ["pass.max_rmse_deg"]` removes a field; a section the base does not
+    have is still refused."""
+    from rig.campaign.spec import write_run_scenario
+    from rig.errors import RigError
+    from rig.scenario import load_scenario
+
+    body = ('[campaign]\nname = "exo"\nscenario = "exo_shoulder_rotation"\nseeds = [1]\n'
+            'unset = ["criteria", "scenario.description"]\n'
+            '[[axis]]\nfaults = [{{spec = "link:burst", length = 0.2, expect = "SR-4"}}]\n'
+            'onsets = [1.0]\nafter = 1.0\n')
+    assert load_scenario("exo_shoulder_rotation").criteria  # the base has some
+    camp = load_campaign(_campaign_file(tmp_path, body=body))
+    sc = load_scenario(write_run_scenario(camp, camp.runs[0], tmp_path / "run"))
+    assert sc.criteria == [] and sc.faults and sc.duration == pytest.approx(2.0)
+    other = tmp_path / "other"
+    other.mkdir()
+    with pytest.raises(RigError, match=r"campaign.unset\[0\]: 'fixtures' is not a field"):
+        load_campaign(_campaign_file(other, body=body.replace('"criteria", ', '"fixtures", ')))
