@@ -16,7 +16,7 @@ from typing import Any
 import psutil
 import pytest
 
-from rig.campaign import load_campaign, run_campaign, run_id
+from rig.campaign import CampaignError, load_campaign, run_campaign, run_id
 from rig.campaign import runner as runner_mod
 from rig.campaign.report import write_report
 from rig.campaign.table import read_table, write_table
@@ -353,3 +353,56 @@ def test_sigint_to_the_campaign_ends_every_run_and_keeps_the_table(tmp_path: Pat
         return found
 
     assert not ours()
+
+
+def _safe_at(bits: int, n: int = 10) -> Any:
+    """Ticks in SAFE from the first one, with ``bits`` in the fault word."""
+    import numpy as np
+
+    ticks = np.zeros(n, dtype=[("t", "f8"), ("fw_state", "u1"), ("fw_faults", "u4")])
+    ticks["t"] = np.arange(n) * 1e-3
+    ticks["fw_state"] = 2
+    ticks["fw_faults"] = bits
+    return ticks
+
+
+def test_caught_by_decodes_the_fault_bits_of_the_device_s_catalogue() -> None:
+    """The SRs a safe state names come from the device's fault layout (firmware_link.devicecat
+    fault_names), not the orthosis's: on the exoskeleton bit 8 is POT7 (SR-1), not the wall guard,
+    and the dead-man bit is SR-8."""
+    from firmware_link.devicecat import DeviceSpec, fault_names
+    from rig.campaign.execute import safety_outcome, sr_bits
+
+    exo = DeviceSpec(7, ("torque",) * 7, True, True)
+    names = fault_names(exo)
+    assert safety_outcome(_safe_at(1 << names.index("POT7")), 0.0, exo)["caught_by"] == "SR-1"
+    assert safety_outcome(_safe_at(1 << names.index("DEADMAN")), 0.0, exo)["caught_by"] == "SR-8"
+    assert safety_outcome(_safe_at(1 << names.index("WALL_GUARD")), 0.0, exo)["caught_by"] == "wall guard"
+    both = (1 << names.index("LINK_SILENCE")) | (1 << names.index("INTERACTION"))
+    assert safety_outcome(_safe_at(both), 0.0, exo)["caught_by"] == "SR-4+SR-6"
+    # the orthosis's table is unchanged, and a 3-joint device's POT3 is SR-1 too
+    assert sr_bits(2) == {"SR-4": 1, "SR-7": 2, "SR-1": 0x3c, "SR-3": 0xc0, "wall guard": 0x100, "SR-2": 0x200,
+                          "SR-5": 0x400, "SR-6": 0x800}
+    assert safety_outcome(_safe_at(1 << fault_names(3).index("POT3")), 0.0, 3)["caught_by"] == "SR-1"
+    # and a run on the exoskeleton judges SR-8 by verify-safety's deadline for it
+    from rig.campaign.execute import deadlines_for, judge_expectation
+    from virtual_device.profile import load_profile
+
+    row = {"caught_by": "SR-8", "reaction_ms": 10.0}
+    assert judge_expectation(row, {"srs": ["SR-8"], "within_ms": None}, "done",
+                             deadlines_for(load_profile("upper_limb_exoskeleton"))) is None
+    assert row["deadline_ms"] > 10.0
+
+
+def test_a_campaign_may_expect_the_dead_man_s_requirement(tmp_path: Path) -> None:
+    """SR-8 (the dead-man) is a requirement a campaign on the exoskeleton can expect, and its
+    seventh potentiometer a target (the base scenario's device names them, not the default's)."""
+    f = tmp_path / "dm.toml"
+    f.write_text('[campaign]\nname = "dm"\nscenario = "exo_shoulder_rotation"\n\n'
+                 '[[axis]]\nfaults = [{spec = "deadman:release", length = 0.05, expect = "SR-8"},\n'
+                 '          {spec = "pot7:open", expect = "SR-1"}]\nonsets = [0.2]\nafter = 0.2\n')
+    camp = load_campaign(f)
+    assert sorted(r.expect.srs for r in camp.runs) == [("SR-1",), ("SR-8",)]
+    f.write_text(f.read_text().replace("exo_shoulder_rotation", "lateral_bending"))
+    with pytest.raises(CampaignError, match="pot7.*2 joints"):
+        load_campaign(f)

@@ -20,19 +20,48 @@ import numpy as np
 from rig.safety import REQUIREMENTS
 
 RESULT = "result.json"
-#: the firmware's fault bits (firmware/core/fw.h FW_FAULT_*) by the requirement whose detection they
-#: report (docs/safety.md); rig/safety.py's table holds joint 1's bit of each
-SR_BITS = {
-    "SR-4": 1 << 0,                                       # LINK_SILENCE
-    "SR-7": 1 << 1,                                       # BAD_FRAMES
-    "SR-1": (1 << 2) | (1 << 3) | (1 << 4) | (1 << 5),    # POT1, POT2, CUR1, CUR2
-    "SR-3": (1 << 6) | (1 << 7),                          # DIAG1, DIAG2
-    "wall guard": 1 << 8,                                 # WALL_GUARD (real-time pacing)
-    "SR-2": 1 << 9,                                       # OVERCURRENT
-    "SR-5": 1 << 10,                                      # JOINT_LIMIT
-    "SR-6": 1 << 11,                                      # INTERACTION
+#: each COMMAND.faults bit's requirement, by the bit's name without its joint number
+#: (firmware_link.devicecat.fault_names: the device's layout, docs/safety.md); the wall guard
+#: (real-time pacing) is no requirement
+SR_OF_FAULT = {
+    "LINK_SILENCE": "SR-4", "BAD_FRAMES": "SR-7", "POT": "SR-1", "CUR": "SR-1", "DIAG": "SR-3",
+    "WALL_GUARD": "wall guard", "OVERCURRENT": "SR-2", "JOINT_LIMIT": "SR-5", "INTERACTION": "SR-6",
+    "DEADMAN": "SR-8",
 }
+
+
+def sr_bits(spec_or_n: Any) -> dict[str, int]:
+    """Requirement -> the mask of its fault bits on a device (a firmware_link DeviceSpec, or an int:
+    that many joints of the orthosis's class), in the order of their lowest bit."""
+    from firmware_link.devicecat import fault_names
+
+    out: dict[str, int] = {}
+    for i, name in enumerate(fault_names(spec_or_n)):
+        sr = SR_OF_FAULT[name.rstrip("0123456789")]
+        out[sr] = out.get(sr, 0) | (1 << i)
+    return out
+
+
+def _default_joints() -> int:
+    from virtual_device.profile import DEFAULT_PROFILE, load_profile
+
+    return len(load_profile(DEFAULT_PROFILE).joints)
+
+
+#: the default profile's (the orthosis's) table
+SR_BITS = sr_bits(_default_joints())
 DEADLINE_MS = {r.sr: r.deadline_ms for r in REQUIREMENTS}
+
+
+def deadlines_for(profile: Any) -> dict[str, float]:
+    """Requirement -> its deadline (ms) on ``profile`` (a Profile): rig verify-safety's own table for
+    a device it verifies (the exoskeleton's has SR-8), else the default profile's."""
+    from rig.safety import requirements_for
+
+    try:
+        return {r.sr: r.deadline_ms for r in requirements_for(Path(profile.path).stem)}
+    except ValueError:
+        return DEADLINE_MS
 #: ``expect = "rig"``: no requirement can catch it; the rig must (a stopped firmware)
 RIG = "rig"
 SAFE = 2
@@ -52,8 +81,9 @@ def flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def safety_outcome(ticks: np.ndarray, onset_s: float | None) -> dict[str, Any]:
-    """The first safe state at or after the fault's onset, its fault bits and the SRs they name.
+def safety_outcome(ticks: np.ndarray, onset_s: float | None, device: Any = None) -> dict[str, Any]:
+    """The first safe state at or after the fault's onset, its fault bits and the SRs they name
+    (by ``device``'s fault layout: a DeviceSpec or a joint count; None: the default profile's).
 
     The reaction is timed from the onset to the first tick whose command in force says SAFE,
     as rig verify-safety times it (docs/safety.md)."""
@@ -69,14 +99,16 @@ def safety_outcome(ticks: np.ndarray, onset_s: float | None) -> dict[str, Any]:
     bits = int(ticks["fw_faults"][k])
     out["reaction_ms"] = round(float((t[k] - t0) * 1e3), 6)
     out["fault_bits"] = bits
-    srs = [sr for sr, b in sorted(SR_BITS.items(), key=lambda kv: kv[1]) if bits & b]
+    table = SR_BITS if device is None else sr_bits(device)
+    srs = [sr for sr, b in table.items() if bits & b]
     out["caught_by"] = "+".join(srs) if srs else f"safe state, bits 0x{bits:04x}"
     return out
 
 
 def judge_expectation(row: dict[str, Any], expect: dict[str, Any] | None,
-                      end_reason: str | None) -> str | None:
-    """None when the run met its expectation, else why not."""
+                      end_reason: str | None, deadlines: dict[str, float] | None = None) -> str | None:
+    """None when the run met its expectation, else why not (``deadlines``: each requirement's, ms;
+    None: the default profile's)."""
     if expect is None:
         return None
     srs = expect["srs"]
@@ -91,7 +123,7 @@ def judge_expectation(row: dict[str, Any], expect: dict[str, Any] | None,
     if not hit:
         return (f"expected {' or '.join(srs)} to react; "
                 + ("nothing did" if not caught else f"{row['caught_by']} did instead"))
-    within = expect["within_ms"] if expect["within_ms"] is not None else max(DEADLINE_MS[s] for s in hit)
+    within = expect["within_ms"] if expect["within_ms"] is not None else max((deadlines or DEADLINE_MS)[s] for s in hit)
     row["deadline_ms"] = float(within)
     if row["reaction_ms"] > within:
         return f"{'+'.join(hit)} reacted after {row['reaction_ms']:.0f} ms, beyond its {within:g} ms deadline"
@@ -102,10 +134,14 @@ def execute_run(run_dir: Path, firmware: str | None) -> dict[str, Any]:
     """Run ``run_dir/scenario.toml`` and write ``run_dir/result.json``; returns what it wrote."""
     from rig.loop import Run
     from rig.recorder import read_log
+    from firmware_link.devicecat import DeviceSpec
     from rig.scenario import load_scenario
+    from virtual_device import device_spec
+    from virtual_device.profile import load_profile
 
     task = json.loads((run_dir / "task.json").read_text())
     sc = load_scenario(run_dir / "scenario.toml")
+    profile = load_profile(sc.profile)
     res = Run(sc, run_dir, firmware=firmware, isolate=False).execute()
     row: dict[str, Any] = {"ticks": res.ticks, "ticks_asked": res.ticks_asked,
                            "sim_s": res.sim_seconds, "run_wall_s": res.wall_seconds,
@@ -114,11 +150,12 @@ def execute_run(run_dir: Path, firmware: str | None) -> dict[str, Any]:
     onsets = [f["onset_s"] for f in res.faults]
     row["onset_s"] = onsets[0] if onsets else None
     lg = read_log(res.log) if res.log.exists() else None
-    row.update(safety_outcome(lg.ticks if lg is not None else np.zeros(0), row["onset_s"]))
+    row.update(safety_outcome(lg.ticks if lg is not None else np.zeros(0), row["onset_s"],
+                              DeviceSpec(*device_spec(profile))))
     ends = [e for e in (lg.events if lg is not None else []) if e.get("event") == "end"]
     row["end"] = str(ends[-1].get("reason")) if ends else None
     expect = task.get("expect")
-    miss = judge_expectation(row, expect, row["end"])
+    miss = judge_expectation(row, expect, row["end"], deadlines_for(profile) if expect else None)
     reasons = list(res.failures)
     if expect is not None and expect["srs"] == [RIG] and miss is None:
         # the rig caught the stopped firmware as it must: the stop is the finding, not the verdict

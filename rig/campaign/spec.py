@@ -28,6 +28,7 @@ import numpy as np
 from rig.conditions import quoted
 from rig.errors import RigError, ScenarioError
 from rig.faults import FaultError, parse_fault
+from rig.campaign.execute import SR_OF_FAULT
 from rig.safety import REQUIREMENTS
 from rig.scenario import (
     SCENARIO_DIR,
@@ -37,11 +38,14 @@ from rig.scenario import (
     load_scenario,
     printable_line,
     read_text,
+    resolve_profile,
     show,
 )
 
-#: the requirements a campaign can expect a fault to trip, by name
-SR_NAMES = tuple(r.sr for r in REQUIREMENTS)
+#: the requirements a campaign can expect a fault to trip, by name: the orthosis's, and any other
+#: a fault bit reports on some device (SR-8, the dead-man: rig/campaign/execute.py SR_OF_FAULT)
+SR_NAMES = tuple(dict.fromkeys([r.sr for r in REQUIREMENTS] + sorted(
+    sr for sr in SR_OF_FAULT.values() if sr.startswith("SR-"))))
 CAMPAIGN_KEYS = ("name", "description", "scenario", "seeds", "seed", "timeout_s", "unset")
 AXIS_KEYS = ("name", "field", "values", "uniform", "choice", "count", "faults", "onsets", "after",
              "patients")
@@ -189,7 +193,7 @@ class _Axis:
     values: list[tuple[dict[str, Any], Any]]
 
 
-def _fault_axis(path: Path, where: str, ax: dict[str, Any], seed: int) -> _Axis:
+def _fault_axis(path: Path, where: str, ax: dict[str, Any], seed: int, n_joints: int | None = None) -> _Axis:
     faults = ax.get("faults")
     if not isinstance(faults, list) or not faults:
         raise _fail(path, f"{where}.faults", "expected a non-empty list of fault specs or tables "
@@ -258,7 +262,7 @@ def _fault_axis(path: Path, where: str, ax: dict[str, Any], seed: int) -> _Axis:
             else:
                 full = f"{spec}@{float(onset)!r}s-{float(onset) + float(length)!r}s"
             try:
-                parse_fault(full)
+                parse_fault(full, n_joints=n_joints)  # the base scenario's device's targets
             except FaultError as err:
                 raise _fail(path, f"{fw}.spec", str(err)) from None
             params = {"fault": spec if length is None else f"{spec}/{length:g}s",
@@ -290,14 +294,14 @@ def _random_values(path: Path, where: str, ax: dict[str, Any], seed: int, name: 
     return [choice[int(i)] for i in rng.integers(0, len(choice), count)]
 
 
-def _axis(path: Path, i: int, ax: Any, seed: int) -> _Axis:
+def _axis(path: Path, i: int, ax: Any, seed: int, n_joints: int | None = None) -> _Axis:
     where = f"axis[{i}]"
     ax = _check_keys(path, where, ax, AXIS_KEYS)
     kinds_given = [k for k in ("field", "faults", "patients") if k in ax]
     if len(kinds_given) > 1:  # the others were ignored
         raise _fail(path, where, f"give one of field, faults, patients; got {', '.join(kinds_given)}")
     if "faults" in ax:
-        return _fault_axis(path, where, ax, seed)
+        return _fault_axis(path, where, ax, seed, n_joints)
     if "patients" in ax:
         pts = ax["patients"]
         if not isinstance(pts, list) or not pts:
@@ -404,7 +408,8 @@ def load_campaign(path: str | Path) -> Campaign:
     raw_axes = data.get("axis", [])
     if not isinstance(raw_axes, list):
         raise _fail(p, "axis", "expected an array of tables [[axis]]")
-    axes = [_axis(p, i, a, seed) for i, a in enumerate(raw_axes)]
+    n_joints = _base_joints(base, base_data)
+    axes = [_axis(p, i, a, seed, n_joints) for i, a in enumerate(raw_axes)]
     if "seeds" in c:
         s = c["seeds"]
         if (not isinstance(s, list) or not s
@@ -437,6 +442,19 @@ def load_campaign(path: str | Path) -> Campaign:
     return Campaign(path=p, name=name, description=description,
                     base=base, axes=[n for a in axes for n in _axis_columns(a)], runs=runs,
                     timeout_s=float(timeout) if timeout is not None else None)
+
+
+def _base_joints(base: Path, base_data: dict[str, Any]) -> int | None:
+    """The joint count of the base scenario's device (with ``[set]`` applied), which names the fault
+    targets (pot7 on the exoskeleton); None when the profile does not resolve (each run's scenario
+    is validated, and says why)."""
+    from virtual_device.profile import DEFAULT_PROFILE
+
+    name = base_data.get("scenario", {}).get("profile", DEFAULT_PROFILE)
+    try:
+        return len(resolve_profile(base, name).joints) if isinstance(name, str) else None
+    except ScenarioError:
+        return None
 
 
 def _axis_columns(a: _Axis) -> list[str]:
