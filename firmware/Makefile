@@ -4,37 +4,52 @@
 #   make NJ=3 [VARIANT=..]    -> build/host-nj3/orthosis, echo, libfwcore.so: the core for a device
 #                                of 3 joints of the orthosis's hardware class (1..8), built from the
 #                                tree build/host-nj3/src (firmware_link/codegen.py --tree: these
-#                                sources, core/gen generated for 3 joints); NJ=2 is the default build
+#                                sources, core/gen generated for 3 joints); NJ defaults to the
+#                                committed core/gen's FW_NJ (the default profile's), that build's
 #   make NJ=7 DRIVES=ttttttt FT=1 DEADMAN=1 [VARIANT=..]
 #                             -> build/host-nj7-ttttttt-ft-dm/...: a device with torque drives
 #                                (DRIVES: one letter per joint, p pwm / t torque), the F/T sensor
 #                                (FT=1) and the dead-man button (DEADMAN=1); the build folder is
 #                                build/<variant>-<tag>, tag = firmware_link.devicecat.DeviceSpec.tag
 #                                (nj<n>[-<drives> if any t][-ft][-dm]); all p without extras is NJ=n's
+#   make NJ=.. [DRIVES=..] qemu  -> build/qemu-<tag>/*.elf: the ARM build (below) of that device
+#   make NJ=.. [DRIVES=..] fuzz  -> build/fuzz-<tag>/fuzz_frame, fuzz_fw: the harnesses for that device
 #   make gen                  -> regenerate catalogue.dbc and core/gen/ (2 joints) from the generator
 #   make fuzz                 -> build/fuzz/fuzz_frame, fuzz_fw (libFuzzer + ASan + UBSan, clang)
 #   make fuzz-run             -> run each for FUZZ_RUNS executions (default 10^7, inputs up to
 #                                FUZZ_MAX_LEN bytes, default 256; not in CI): firmware/fuzz/README.md
 VARIANT ?= host
-NJ ?= 2
+# the committed core/gen's joint count (firmware_link/codegen.py writes it from the default profile)
+DEFAULT_NJ := $(or $(shell sed -n 's/^\#define FW_NJ \([0-9]*\)$$/\1/p' core/gen/fw_joints.h),\
+	$(error core/gen/fw_joints.h has no FW_NJ: python -m firmware_link.codegen))
+NJ ?= $(DEFAULT_NJ)
 DRIVES ?=
 FT ?= 0
 DEADMAN ?= 0
 DEVTAG := nj$(NJ)$(if $(findstring t,$(DRIVES)),-$(DRIVES))$(if $(filter 1,$(FT)),-ft)$(if $(filter 1,$(DEADMAN)),-dm)
-ifneq ($(DEVTAG),nj2)
+ifneq ($(DEVTAG),nj$(DEFAULT_NJ))
 # --- a device of NJ joints (DRIVES, FT, DEADMAN): its own source tree and build directory ------
 NJBUILD := build/$(VARIANT)-$(DEVTAG)
 NJSRC := $(NJBUILD)/src
 REPO := $(abspath $(CURDIR)/..)
 DEVARGS := --joints $(NJ)$(if $(findstring t,$(DRIVES)), --drives $(DRIVES))$(if $(filter 1,$(FT)), --ft)$(if $(filter 1,$(DEADMAN)), --deadman)
 
+# the tree's own core/gen is the device's: its default build (NJ, no DRIVES/FT/DEADMAN) is this one
+NJSUB := NJ=$(NJ) DRIVES= FT=0 DEADMAN=0
 all: nj-tree
-	$(MAKE) -C $(NJSRC) VARIANT=$(VARIANT) NJ=2 DRIVES= FT=0 DEADMAN=0 BUILD=$(abspath $(NJBUILD)) all
+	$(MAKE) -C $(NJSRC) VARIANT=$(VARIANT) $(NJSUB) BUILD=$(abspath $(NJBUILD)) all
+
+# the ARM build and the fuzz harnesses of the device, from the same tree
+qemu qemu-size: nj-tree
+	$(MAKE) -C $(NJSRC) $(NJSUB) QBUILD=$(abspath build/qemu-$(DEVTAG)) $@
+
+fuzz fuzz-run fuzz-run-frame fuzz-run-fw: nj-tree
+	$(MAKE) -C $(NJSRC) $(NJSUB) FUZZ_DIR=$(abspath build/fuzz-$(DEVTAG)) $@
 
 nj-tree:
 	cd $(REPO) && PYTHONPATH=$(REPO)$${PYTHONPATH:+:$$PYTHONPATH} python3 -m firmware_link.codegen $(DEVARGS) --tree $(abspath $(NJSRC))
 
-.PHONY: all nj-tree
+.PHONY: all nj-tree qemu qemu-size fuzz fuzz-run fuzz-run-frame fuzz-run-fw
 else
 BUILD := build/$(VARIANT)
 CC ?= gcc

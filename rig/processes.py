@@ -39,8 +39,15 @@ FIRMWARE_DIR = Path(os.environ.get("ORTHOSIS_FIRMWARE_DIR",
 VARIANTS = ("host", "host-asan", "qemu")
 
 
-#: the joint count of the firmware's default build (the orthosis); any other is built with NJ=<n>
-DEFAULT_JOINTS = 2
+def _default_joints() -> int:
+    from virtual_device.profile import DEFAULT_PROFILE, load_profile
+
+    return len(load_profile(DEFAULT_PROFILE).joints)
+
+
+#: the joint count of the firmware's default build: the default profile's (the orthosis's; the
+#: committed firmware/core/gen is generated for it); any other is built with NJ=<n>
+DEFAULT_JOINTS = _default_joints()
 
 
 def _device(n_joints: Any) -> tuple[int, Any]:
@@ -62,17 +69,14 @@ def build_dir(variant: str, n_joints: Any = DEFAULT_JOINTS) -> Path:
 
 def build_firmware(variant: str = "host", quiet: bool = True, n_joints: Any = DEFAULT_JOINTS) -> Path:
     """Run the incremental build; return the binary (for ``qemu``: the build's folder's
-    ``orthosis.elf``; rig/targets.py picks the ELF). A device of ``n_joints`` != 2 joints:
-    ``make NJ=<n>`` into build/<variant>-nj<n> (host variants only); a DeviceSpec with torque
-    drives or extras: ``make spec.make_args()`` into build/<variant>-<spec.tag>. Raises
-    FirmwareBuildError."""
+    ``orthosis.elf``; rig/targets.py picks the ELF). A device of ``n_joints`` joints other than
+    the default profile's: ``make NJ=<n>`` into build/<variant>-nj<n>; a DeviceSpec with torque
+    drives or extras: ``make spec.make_args()`` into build/<variant>-<spec.tag> (the ARM build
+    too: ``make qemu NJ=..`` into build/qemu-<tag>). Raises FirmwareBuildError."""
     device = n_joints
     n_joints, spec = _device(device)
     if variant not in VARIANTS:
         raise ValueError(f"unknown firmware variant {variant!r}; known: {', '.join(VARIANTS)}")
-    if (n_joints != DEFAULT_JOINTS or spec is not None) and variant == "qemu":
-        raise FirmwareBuildError(f"the ARM build is the orthosis's {DEFAULT_JOINTS}-joint firmware; a "
-                                 f"{n_joints}-joint device runs on the host firmware (native, inproc)")
     if variant == "qemu":
         from rig import targets
 
@@ -84,12 +88,12 @@ def build_firmware(variant: str = "host", quiet: bool = True, n_joints: Any = DE
     else:
         cmd = ["make", "-C", str(FIRMWARE_DIR), f"VARIANT={variant}", "-j2"]
         what, binary = "firmware", "orthosis"
-        if spec is not None:
-            cmd[-1:-1] = spec.make_args()
-            what = f"{n_joints}-joint firmware ({spec.tag})"
-        elif n_joints != DEFAULT_JOINTS:
-            cmd.insert(-1, f"NJ={n_joints}")
-            what = f"{n_joints}-joint firmware"
+    if spec is not None:
+        cmd[-1:-1] = spec.make_args()
+        what = f"{n_joints}-joint {what} ({spec.tag})"
+    elif n_joints != DEFAULT_JOINTS:
+        cmd.insert(-1, f"NJ={n_joints}")
+        what = f"{n_joints}-joint {what}"
     if quiet:
         cmd.append("-s")
     try:
@@ -111,7 +115,7 @@ def resolve_firmware(spec: str | Path | None, n_joints: Any = DEFAULT_JOINTS) ->
     the sanitizer build, ``inproc`` -> the core's shared library (all built when
     missing or stale), ``qemu``, ``qemu-uart`` or ``PATH.elf`` -> a launcher of the ARM
     build under QEMU, else a path. ``n_joints``: the device's joint count, which picks the
-    build (``make NJ=<n>`` for any but 2; a QEMU target is the 2-joint build only); or the
+    build (``make NJ=<n>`` for any but the default profile's, the QEMU targets' too); or the
     device's DeviceSpec (firmware_link.devicecat), which picks the build of its drives."""
     if spec in (None, "native"):
         return build_firmware("host", n_joints=n_joints)
@@ -122,11 +126,7 @@ def resolve_firmware(spec: str | Path | None, n_joints: Any = DEFAULT_JOINTS) ->
     from rig import targets  # qemu, qemu-uart, PATH.elf: the ARM build under QEMU (rig/targets.py)
 
     if targets.is_target(spec):
-        if _device(n_joints) != (DEFAULT_JOINTS, None):
-            n_joints = _device(n_joints)[0]
-            raise FirmwareError(f"firmware {spec}: the ARM build is the orthosis's {DEFAULT_JOINTS}-joint "
-                                f"firmware; a {n_joints}-joint device runs on native, native-asan or inproc")
-        return targets.resolve_target(spec)
+        return targets.resolve_target(spec, n_joints)
     p = Path(spec)
     if not p.is_file() or not os.access(p, os.X_OK):
         raise FirmwareError(f"firmware {spec}: not an executable file (or use 'native', 'native-asan', "

@@ -115,12 +115,14 @@ def firmware_dir() -> Path:
     return FIRMWARE_DIR
 
 
-def build_qemu_firmware(quiet: bool = True, name: str = "qemu-uart") -> Path:
+def build_qemu_firmware(quiet: bool = True, name: str = "qemu-uart", device: object = None) -> Path:
     """``make -C firmware qemu`` (incremental; FirmwareBuildError names the missing
-    packages); return the ELF of target ``name``."""
-    from rig.processes import build_firmware
+    packages); return the ELF of target ``name``. ``device``: a joint count or a
+    firmware_link DeviceSpec (None: the default profile's), whose build it is
+    (build/qemu-<tag>, rig/processes.py build_dir)."""
+    from rig.processes import DEFAULT_JOINTS, build_firmware
 
-    return build_firmware("qemu", quiet).parent / TARGETS[name]
+    return build_firmware("qemu", quiet, DEFAULT_JOINTS if device is None else device).parent / TARGETS[name]
 
 
 def qemu_command(elf: Path, device: str = "$dev", link: str = "pty") -> list[str]:
@@ -186,11 +188,11 @@ def write_launcher(elf: Path, path: Path, link: str = "pty") -> Path:
     return path
 
 
-def resolve_target(spec: str | Path) -> Path:
-    """The launcher for ``qemu`` or ``qemu-uart`` (built when missing or stale) or for a
-    given ELF."""
+def resolve_target(spec: str | Path, device: object = None) -> Path:
+    """The launcher for ``qemu`` or ``qemu-uart`` (built when missing or stale, for ``device``: a
+    joint count or a DeviceSpec, None the default profile's) or for a given ELF."""
     if spec in TARGETS:
-        elf = build_qemu_firmware(name=str(spec))
+        elf = build_qemu_firmware(name=str(spec), device=device)
         launcher = elf.parent / ("orthosis-qemu" if spec == "qemu" else "orthosis-qemu-uart")
     else:
         missing = missing_tools(need_compiler=False)
@@ -294,8 +296,9 @@ def environment() -> dict[str, str]:
 def compare_logs(native: Path, arm: Path) -> dict[str, float | int]:
     """What the ARM binary did differently from the native one on the same seeded run.
 
-    Compares the commands (duty, enable, firmware state and faults) and the
-    firmware's telemetry tick by tick; returns counts and largest differences."""
+    Compares the commands (duty, or a torque-class device's D/A counts ``dac``: the ``dac_*``
+    keys instead of ``duty_*``; enable, firmware state and faults) and the firmware's telemetry
+    tick by tick; returns counts and largest differences."""
     import numpy as np
 
     from rig.recorder import read_log
@@ -303,16 +306,17 @@ def compare_logs(native: Path, arm: Path) -> dict[str, float | int]:
     a, b = read_log(native).ticks, read_log(arm).ticks
     n = min(len(a), len(b))
     a, b = a[:n], b[:n]
-    duty = np.abs(np.asarray(a["duty"], float) - np.asarray(b["duty"], float))
+    out_name = "duty" if "duty" in (a.dtype.names or ()) else "dac"  # the record's command field
+    duty = np.abs(np.asarray(a[out_name], float) - np.asarray(b[out_name], float)).reshape(n, -1)
     tau = np.abs(np.asarray(a["tau_cmd"], float) - np.asarray(b["tau_cmd"], float))
     q = np.abs(np.asarray(a["q"], float) - np.asarray(b["q"], float))
-    differing = duty.max(axis=1) > 0
+    differing = duty.max(axis=1) > 0 if n else np.zeros(0, bool)
     return {
         "ticks": int(n),
         "length_differs": int(len(read_log(native).ticks) != len(read_log(arm).ticks)),
-        "duty_ticks_differing": int(np.sum(differing)),
-        "first_duty_difference_tick": int(np.argmax(differing)) if differing.any() else -1,
-        "duty_max_abs_diff": float(duty.max()) if n else 0.0,
+        f"{out_name}_ticks_differing": int(np.sum(differing)),
+        f"first_{out_name}_difference_tick": int(np.argmax(differing)) if differing.any() else -1,
+        f"{out_name}_max_abs_diff": float(duty.max()) if n else 0.0,
         "tau_cmd_max_abs_diff": float(tau.max()) if n else 0.0,
         "q_max_abs_diff_deg": float(np.degrees(q.max())) if n else 0.0,
         "enable_ticks_differing": int(np.sum(np.any(a["enable"] != b["enable"], axis=1))),

@@ -379,7 +379,7 @@ def test_an_n_joint_trajectory_is_each_joint_on_its_own() -> None:
 
 
 def test_a_device_of_n_joints_builds_the_nj_firmware(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    from rig import processes
+    from rig import processes, targets
 
     ran: list[list[str]] = []
     make_builds = {"yes": True}
@@ -388,9 +388,10 @@ def test_a_device_of_n_joints_builds_the_nj_firmware(monkeypatch: pytest.MonkeyP
         ran.append(cmd)
         nj = next((a[3:] for a in cmd if a.startswith("NJ=")), None)
         if nj is not None and make_builds["yes"]:  # what firmware/Makefile NJ=<n> puts out
-            out = tmp_path / "build" / f"host-nj{nj}"
+            out = tmp_path / "build" / f"{'qemu' if 'qemu' in cmd else 'host'}-nj{nj}"
             out.mkdir(parents=True, exist_ok=True)
             (out / "orthosis").touch()
+            (out / "orthosis.elf").touch()
             (out / "libfwcore.so").touch()
         return subprocess.CompletedProcess(cmd, 0, "", "")
 
@@ -402,8 +403,12 @@ def test_a_device_of_n_joints_builds_the_nj_firmware(monkeypatch: pytest.MonkeyP
     assert processes.resolve_firmware("inproc", 1) == build / "host-nj1" / "libfwcore.so"
     assert processes.build_firmware("host") == build / "host" / "orthosis"
     assert not any(a.startswith("NJ=") for a in ran[-1])
-    with pytest.raises(FirmwareBuildError, match="the ARM build is the orthosis's 2-joint firmware"):
-        processes.build_firmware("qemu", n_joints=3)
+    # the ARM build takes the device as the host build does: make qemu NJ=3 into build/qemu-nj3
+    monkeypatch.setattr(targets, "missing_tools", lambda need_compiler=True: [])
+    assert processes.build_firmware("qemu", n_joints=3) == build / "qemu-nj3" / "orthosis.elf"
+    assert ran[-1][-4:] == ["qemu", "NJ=3", "-j2", "-s"]
+    assert processes.build_firmware("qemu") == build / "qemu" / "orthosis.elf"
+    assert not any(a.startswith("NJ=") for a in ran[-1])
     make_builds["yes"] = False  # a Makefile that ignores NJ: said so, not a missing file later
     with pytest.raises(FirmwareBuildError, match=r"NJ=5 -j2 -s built no .*host-nj5/orthosis: this firmware "
                                                  r"tree has no 5-joint build"):

@@ -402,3 +402,28 @@ def test_the_run_header_names_the_link_that_is_opened() -> None:
     assert _link_shown(None, "can") == "can"
     assert _link_shown("inproc", "pty").startswith("inproc")
     assert _link_shown("native", "dgram") == "dgram"  # refused by the run itself, with its reason
+
+
+@needs_qemu
+@pytest.mark.parametrize("name", ["exo_shoulder_rotation", "one_joint_swing"])
+def test_a_device_of_another_joint_count_runs_on_its_own_arm_build(tmp_path: Path, name: str) -> None:
+    """The ARM build takes the device as the host build does (make qemu NJ=.. DRIVES=.. FT=1
+    DEADMAN=1 into build/qemu-<tag>): the exoskeleton (7 torque joints, the F/T sensor, the
+    dead-man) and the one-joint example run under QEMU with the native binary's commands."""
+    from firmware_link.catalogue import catalogue_for
+    from firmware_link.devicecat import DeviceSpec
+    from rig.scenario import SCENARIO_DIR
+    from virtual_device import device_spec, load_profile
+
+    sc = scenario(str(SCENARIO_DIR / f"{name}.toml"), 0.5)
+    spec = DeviceSpec(*device_spec(load_profile(sc.profile)))
+    launcher = resolve_firmware("qemu", spec)
+    assert launcher.parent == FIRMWARE_DIR / "build" / f"qemu-{spec.tag}"
+    res = {fw: Run(sc, tmp_path / fw, firmware=fw).execute() for fw in ("native", "qemu")}
+    assert res["qemu"].error is None and res["qemu"].passed, res["qemu"].failures
+    assert res["qemu"].ticks == 500
+    d = targets.compare_logs(res["native"].log, res["qemu"].log)
+    out = "dac" if "torque" in spec.drives else "duty"
+    lsb = 0.0 if out == "dac" else catalogue_for(spec)["COMMAND"].scale("duty1", 1) + 1e-12  # D/A: integers
+    assert d[f"{out}_max_abs_diff"] <= lsb
+    assert d["state_ticks_differing"] == d["faults_ticks_differing"] == d["enable_ticks_differing"] == 0
