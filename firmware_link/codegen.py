@@ -275,6 +275,97 @@ void fw_pack_command_dac(struct proto_msgs_command_t *m, const float duty[FW_NJ]
     return {"fw_joints.h": joints_h, "fw_glue.h": glue_h, "fw_glue.c": glue_c}
 
 
+def fuzz_header(spec_or_n: SpecLike) -> str:
+    """core/gen/fw_fuzz.h: the libFuzzer harness's view of the device (firmware/fuzz/fuzz_fw.c, no
+    firmware file includes it): the fault bits the firmware defines, the catalogue's PARAM ids, a
+    SENSOR from counts and the field rules of a COMMAND, for the device's joints and extras."""
+    spec = as_spec(spec_or_n)
+    n = spec.n_joints
+    head = _HEAD.format(n=n, s="" if n == 1 else "s")
+    if not spec.plain:
+        head = head.replace(f"for {n} joint{'' if n == 1 else 's'}:", f"for\n * {_describe(spec)}:")
+    js = range(1, n + 1)
+    ids = sorted({j for _, j in _param_choices(spec)})
+    rows = [", ".join(f"{i}u" for i in ids[k:k + 12]) for k in range(0, len(ids), 12)]
+    defined = (1 << len(fault_names(spec))) - 1
+    sensor = [f"    s->adc_pot{j} = pot[{j - 1}];" for j in js]
+    sensor += [f"    s->adc_cur{j} = cur[{j - 1}];" for j in spec.pwm_joints]
+    sensor += ([f"    s->adc_{a} = ft[{i}];" for i, a in enumerate(FT_AXES)] if spec.ft_sensor
+               else ["    (void)ft; /* no F/T sensor */"])
+    sensor += (["    s->deadman = (uint8_t)(deadman & 1u);"] if spec.deadman
+               else ["    (void)deadman; /* no dead-man button */"])
+    if not spec.pwm_joints:
+        sensor.insert(n, "    (void)cur; /* torque joints: no current sensor */")
+    duty_max = round(1 / _duty_scale(spec))
+    checks = [f"    if (c->duty{j} > {duty_max} || c->duty{j} < -{duty_max}) {{\n"
+              f"        return \"COMMAND duty{j} outside [-1, 1]\";\n    }}" for j in spec.pwm_joints]
+    enables = " || ".join(f"c->enable{j}" for j in js)
+    return head + f"""#ifndef FW_FUZZ_H
+#define FW_FUZZ_H
+
+/* The libFuzzer harness's view of the device (firmware/fuzz/fuzz_fw.c); no firmware file
+ * includes it. */
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "fw_joints.h"
+#include "proto_msgs.h"
+
+/* COMMAND.faults: the bits the firmware defines (firmware_link.devicecat.fault_names) */
+#define FW_FUZZ_DEFINED_FAULTS {hex(defined)}u
+
+/* the catalogue's PARAM ids */
+static const uint16_t fw_fuzz_param_ids[] = {{
+    {(","+chr(10)+"    ").join(rows)}}};
+#define FW_FUZZ_PARAM_IDS (sizeof(fw_fuzz_param_ids) / sizeof(fw_fuzz_param_ids[0]))
+
+/* SENSOR's counts: pot[j] of every joint, cur[j] of a pwm joint (a torque joint has no current
+ * sensor), the F/T sensor's six channels, the dead-man button (1 = pressed) */
+static inline void fw_fuzz_sensor(struct proto_msgs_sensor_t *s, const uint16_t pot[FW_NJ],
+                                  const uint16_t cur[FW_NJ], const uint16_t ft[6], uint8_t deadman)
+{{
+{chr(10).join(sensor)}
+}}
+
+/* NULL when COMMAND keeps docs/protocol.md's field rules (rig/protocol_monitor.py), else the rule
+ * it breaks: every duty in [-1, 1], a defined state and defined fault bits, no drive enabled
+ * (bridge or servo-on) outside RUN; a torque joint's D/A counts fill their 12 bits (any is one) */
+static inline const char *fw_fuzz_command_breach(const struct proto_msgs_command_t *c)
+{{
+{"".join(c + chr(10) for c in checks)}    if (c->state > 2u) {{
+        return "COMMAND state not defined";
+    }}
+    if ((c->faults & ~(uint32_t)FW_FUZZ_DEFINED_FAULTS) != 0u) {{
+        return "COMMAND fault bit not defined";
+    }}
+    if (({enables}) && c->state != 1u) {{
+        return "COMMAND enables a drive outside RUN";
+    }}
+    return NULL;
+}}
+
+#endif /* FW_FUZZ_H */
+"""
+
+
+def _param_choices(spec: DeviceSpec) -> list[tuple[str, int]]:
+    import cantools
+
+    db = cantools.database.load_string(catalogue_dbc(spec), database_format="dbc", strict=True)
+    sig = db.get_message_by_name("PARAM").get_signal_by_name("param_id")
+    return [(str(v), int(k)) for k, v in (sig.choices or {}).items()]
+
+
+def _duty_scale(spec: DeviceSpec) -> float:
+    import cantools
+
+    if not spec.pwm_joints:
+        return 1.0
+    db = cantools.database.load_string(catalogue_dbc(spec), database_format="dbc", strict=True)
+    return float(db.get_message_by_name("COMMAND").get_signal_by_name(f"duty{spec.pwm_joints[0]}").scale)
+
+
 def sources(spec_or_n: SpecLike) -> dict[str, str]:
     """Every file of core/gen for a device (an int: ``n`` joints of the orthosis's class), name -> text."""
     spec = as_spec(spec_or_n)
@@ -283,6 +374,7 @@ def sources(spec_or_n: SpecLike) -> dict[str, str]:
         dbc.write_text(catalogue_dbc(spec))
         out = _cantools(dbc, Path(tmp))
     out.update(glue_sources(spec))
+    out["fw_fuzz.h"] = fuzz_header(spec)
     return out
 
 

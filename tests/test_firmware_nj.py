@@ -127,7 +127,7 @@ def test_the_generated_tree_is_rewritten_only_where_it_changed(tmp_path: Path) -
     assert not stale.exists()  # a file the repository no longer has is pruned
     changed = {p.relative_to(tree).as_posix() for p in make_tree(4, tree)}
     assert changed == {f"core/gen/{f}" for f in ("proto_msgs.h", "proto_msgs.c", "fw_joints.h", "fw_glue.h",
-                                                 "fw_glue.c")}
+                                                 "fw_glue.c", "fw_fuzz.h")}
 
 
 def test_the_tree_refuses_a_folder_it_did_not_make(tmp_path: Path) -> None:

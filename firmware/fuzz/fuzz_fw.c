@@ -25,6 +25,7 @@
 
 #include "../core/frame.h"
 #include "../core/fw.h"
+#include "../core/gen/fw_fuzz.h"
 #include "../core/gen/proto_msgs.h"
 
 static fw_t fw;
@@ -66,17 +67,10 @@ static hal_status_t on_send(void *ctx, uint16_t id, const uint8_t *payload, size
         if (proto_msgs_command_unpack(&c, payload, len) != 0) {
             fail("COMMAND does not unpack", id);
         }
-        if (c.duty1 > 10000 || c.duty1 < -10000 || c.duty2 > 10000 || c.duty2 < -10000) {
-            fail("COMMAND duty outside [-1, 1]", id);
-        }
-        if (c.state > 2u) {
-            fail("COMMAND state not defined", id);
-        }
-        if (c.faults >= (1u << 12)) {
-            fail("COMMAND fault bit not defined", id);
-        }
-        if ((c.enable1 || c.enable2) && c.state != 1u) {
-            fail("COMMAND enables a bridge outside RUN", id);
+        /* the device's field rules: core/gen/fw_fuzz.h, generated with its catalogue */
+        const char *breach = fw_fuzz_command_breach(&c);
+        if (breach != NULL) {
+            fail(breach, id);
         }
     }
     return HAL_OK;
@@ -178,8 +172,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     }
     while (in.n > 0u) {
         const uint8_t op = take(&in);
-        uint8_t buf[32];
+        uint8_t buf[FRAME_MAX_PAYLOAD > 32u ? FRAME_MAX_PAYLOAD : 32u]; /* raw runs up to 31 bytes */
         size_t n;
+        size_t j;
         switch (op & 7u) {
         case 0: /* raw bytes, delimiters and all */
             n = (size_t)(take(&in) & 31u);
@@ -192,23 +187,42 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             send_frame(rx_ids[k], buf, rx_len[k]);
             break;
         }
-        case 2: /* a valid frame, any id, any length up to the maximum */
-            buf[31] = take(&in);
+        case 2: { /* a valid frame, any id, any length up to the maximum */
+            const uint8_t id = take(&in);
             n = (size_t)(take(&in) % (FRAME_MAX_PAYLOAD + 1u));
             take_bytes(&in, buf, n);
-            send_frame(buf[31], buf, n);
+            send_frame(id, buf, n);
             break;
+        }
         case 3:   /* SENSOR for the next tick (or a jump), fields from the input */
         case 4: { /* (twice as likely: it is what drives the control step) */
             struct proto_msgs_sensor_t s;
+            uint16_t pot[FW_NJ], cur[FW_NJ], ft[6];
+            uint8_t deadman = 1u;
             const uint8_t step = take(&in);
+            memset(&s, 0, sizeof(s));
             tick = (uint16_t)((tick + ((step & 0x80u) ? (step & 0x7Fu) : 1u)) & 0x0FFFu);
             s.tick = tick;
-            s.status = (uint8_t)(take(&in) & 0x0Fu);
-            s.adc_pot1 = (uint16_t)(1500u + take(&in) * 4u);
-            s.adc_pot2 = (uint16_t)(1500u + take(&in) * 4u);
-            s.adc_cur1 = (uint16_t)(1800u + take(&in) * 2u);
-            s.adc_cur2 = (uint16_t)(1800u + take(&in) * 2u);
+            s.status = (uint8_t)(take(&in) & ((1u << FW_STATUS_BITS) - 1u));
+            /* the pots, then the current sensors, then the device's extras (core/gen/fw_fuzz.h
+             * takes what the device has): the orthosis's record is 6 bytes, as it always was */
+            for (j = 0; j < FW_NJ; ++j) {
+                pot[j] = (uint16_t)(1500u + take(&in) * 4u);
+            }
+            for (j = 0; j < FW_NJ; ++j) {
+                cur[j] = (uint16_t)(1800u + take(&in) * 2u);
+            }
+#if defined(FW_FT_SENSOR) && FW_FT_SENSOR
+            for (j = 0; j < 6u; ++j) {
+                ft[j] = (uint16_t)(take(&in) * 16u); /* the whole +-10 V range */
+            }
+#else
+            memset(ft, 0, sizeof(ft));
+#endif
+#if defined(FW_DEADMAN) && FW_DEADMAN
+            deadman = (uint8_t)(take(&in) & 1u);
+#endif
+            fw_fuzz_sensor(&s, pot, cur, ft, deadman);
             if (proto_msgs_sensor_pack(buf, &s, sizeof(buf)) == (int)PROTO_MSGS_SENSOR_LENGTH) {
                 send_frame(PROTO_MSGS_SENSOR_FRAME_ID, buf, PROTO_MSGS_SENSOR_LENGTH);
             }
@@ -218,7 +232,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         case 5: { /* PARAM: a small id and a value of any bit pattern (NaN, inf, huge) */
             struct proto_msgs_param_t pm;
             uint32_t bits;
-            pm.param_id = (uint16_t)(take(&in) & 0x3Fu);
+            const uint8_t pick = take(&in);
+            /* one of the catalogue's ids mostly (core/gen/fw_fuzz.h), a small one of any now and then */
+            pm.param_id = (pick & 0x80u) ? (uint16_t)(pick & 0x3Fu)
+                                         : fw_fuzz_param_ids[(size_t)pick % FW_FUZZ_PARAM_IDS];
             take_bytes(&in, buf, 4u);
             bits = (uint32_t)buf[0] | ((uint32_t)buf[1] << 8) | ((uint32_t)buf[2] << 16) |
                    ((uint32_t)buf[3] << 24);
