@@ -343,10 +343,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(f"{out['log']}: {out['ticks']} ticks; estimates written beside it (.estimates.npz)")
+        from rig.report import joints_header
+
         for name, per_joint in out["estimators"].items():
-            j1, j2 = per_joint
-            print(f"  {name:<10} RMSE q1 / q2 {j1['rmse_nm'] * 1e3:7.2f} / {j2['rmse_nm'] * 1e3:7.2f} mN.m, "
-                  f"max error {j1['max_err_nm'] * 1e3:.1f} mN.m")
+            rmse = " / ".join(f"{j['rmse_nm'] * 1e3:7.2f}" for j in per_joint)
+            worst = " / ".join(f"{j['max_err_nm'] * 1e3:.1f}" for j in per_joint)
+            print(f"  {name:<10} RMSE {joints_header(len(per_joint))} {rmse} mN.m, max error {worst} mN.m")
     return 0
 
 

@@ -242,13 +242,33 @@ def omega_map(tau_m: np.ndarray, gravity: np.ndarray) -> np.ndarray:
 
 
 def momentum_observer(
-    model: Model, k_o: float, q: np.ndarray, dq: np.ndarray, tau_m: np.ndarray, dt: float
+    model: Model, k_o: float, q: np.ndarray, dq: np.ndarray, tau_m: np.ndarray, dt: float,
+    gravity: Callable[[list[float]], tuple[float, ...]] | None = None,
 ) -> np.ndarray:
-    """The generalized-momentum observer (rig/reference/common.py) over a sequence: (n, 2)."""
-    obs = MomentumObserver(model, k_o)
-    out = np.zeros((len(q), 2))
+    """The generalized-momentum observer over a sequence of N joints: (n, N). Two joints with
+    the model's own gravity: rig/reference/common.py's MomentumObserver; otherwise the same
+    arithmetic, joint by joint, with ``gravity`` (DeviceModel.gravity: N torques)."""
+    nj = q.shape[1] if q.ndim == 2 else 1
+    out = np.zeros((len(q), nj))
+    if nj == 2 and gravity is None:
+        obs = MomentumObserver(model, k_o)
+        for k in range(len(q)):
+            out[k] = obs.step(list(q[k]), list(dq[k]), list(tau_m[k]), dt)
+        return out
+    grav = model.gravity if gravity is None else gravity
+    m = model.m
+    p0: list[float] | None = None
+    integral, r = [0.0] * nj, [0.0] * nj
     for k in range(len(q)):
-        out[k] = obs.step(list(q[k]), list(dq[k]), list(tau_m[k]), dt)
+        qk, dqk, tk = list(q[k]), list(dq[k]), list(tau_m[k])
+        if p0 is None:
+            p0 = [m[j] * dqk[j] for j in range(nj)]
+        else:
+            g = grav(qk)
+            for j in range(nj):
+                integral[j] += (tk[j] + g[j] + r[j]) * dt
+                r[j] = k_o * (m[j] * dqk[j] - p0[j] - integral[j])
+        out[k] = r
     return out
 
 
@@ -272,22 +292,24 @@ def default_params(
 class Inputs:
     """What the firmware received, turned into physical units with its own calibration."""
 
-    theta: np.ndarray  # (n, 2) rad, from the potentiometer counts
-    current: np.ndarray  # (n, 2) A, from the current-sensor counts
+    theta: np.ndarray  # (n, N) rad, from the potentiometer counts
+    current: np.ndarray  # (n, N) A, from the current-sensor counts (a torque drive: its command, N.m)
     dt: float
 
 
 def inputs_from_counts(adc: np.ndarray, calibration: dict[str, float], dt: float,
                        duty: np.ndarray | None = None) -> Inputs:
-    """``duty`` (n, 2) gives the current's sign when the source is unsigned (the VNH5019's
-    sense pin): the current flows the way the bridge drives."""
-    theta = np.zeros((len(adc), 2))
-    cur = np.zeros((len(adc), 2))
-    for j in range(2):
+    """``adc`` (n, 2N): the N pot counts, then the N current counts. ``duty`` (n, N) gives the
+    current's sign when the source is unsigned (the VNH5019's sense pin): the current flows the
+    way the bridge drives."""
+    nj = adc.shape[1] // 2
+    theta = np.zeros((len(adc), nj))
+    cur = np.zeros((len(adc), nj))
+    for j in range(nj):
         theta[:, j] = np.radians(
             (adc[:, j] - calibration[f"POT{j + 1}_ZERO_COUNTS"]) * calibration[f"POT{j + 1}_DEG_PER_COUNT"]
         )
-        cur[:, j] = (adc[:, 2 + j] - calibration[f"CUR{j + 1}_ZERO_COUNTS"]) * calibration[
+        cur[:, j] = (adc[:, nj + j] - calibration[f"CUR{j + 1}_ZERO_COUNTS"]) * calibration[
             f"CUR{j + 1}_AMPS_PER_COUNT"
         ]
     if duty is not None:
@@ -340,27 +362,30 @@ def device_model(profile: Any, current_source: str = "phidgets") -> tuple[Device
 
 @dataclass
 class Estimates:
-    kf: np.ndarray  # (n, 2) N.m, the filter's tau_ext
-    sigma: np.ndarray  # (n, 2) N.m, its standard deviation
-    smoothed: np.ndarray  # (n, 2) N.m, RTS
-    omega_map: np.ndarray  # (n, 2) N.m, [GV2019]'s static map
-    momentum: np.ndarray  # (n, 2) N.m, generalized-momentum observer
-    nis: np.ndarray  # (n, 2)
-    x: np.ndarray  # (n, 2, 3) filter posteriors
-    p: np.ndarray  # (n, 2, 3, 3)
-    kf_firmware: np.ndarray | None = None  # (n, 2) N.m, the firmware's filter (Kf3, nominal input)
-    regime: np.ndarray | None = None  # (n, 2) the offline filter's regime (STUCK, DRIVING, BACK_DRIVEN)
+    kf: np.ndarray  # (n, N) N.m, the filter's tau_ext
+    sigma: np.ndarray  # (n, N) N.m, its standard deviation
+    smoothed: np.ndarray  # (n, N) N.m, RTS
+    omega_map: np.ndarray  # (n, N) N.m, [GV2019]'s static map
+    momentum: np.ndarray  # (n, N) N.m, generalized-momentum observer
+    nis: np.ndarray  # (n, N)
+    x: np.ndarray  # (n, N, 3) filter posteriors
+    p: np.ndarray  # (n, N, 3, 3)
+    kf_firmware: np.ndarray | None = None  # (n, N) N.m, the firmware's filter (Kf3, nominal input)
+    regime: np.ndarray | None = None  # (n, N) the offline filter's regime (STUCK, DRIVING, BACK_DRIVEN)
 
 
-def estimate(inp: Inputs, dm: DeviceModel, kf_params: list[KfParams], k_o: float = 50.0) -> Estimates:
-    """Run every estimator over one sequence of firmware inputs."""
-    n = len(inp.theta)
-    tau_m = dm.kt_out * inp.current
-    grav = np.array([dm.model.gravity(list(q)) for q in inp.theta])
-    kf_out, sig, smooth, nis = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
-    xs, ps = np.zeros((n, 2, 3)), np.zeros((n, 2, 3, 3))
-    omega_hat = np.zeros((n, 2))
-    for j in range(2):
+def estimate(inp: Inputs, dm: DeviceModel, kf_params: list[KfParams], k_o: float = 50.0,
+             tau_m: np.ndarray | None = None) -> Estimates:
+    """Run every estimator over one sequence of firmware inputs (N joints: ``inp.theta``'s
+    columns). ``tau_m``: the drive torque (n, N), N.m; default Kt_out times the measured current
+    (a torque drive's: its commanded torque, which it has instead of a current sensor)."""
+    n, nj = inp.theta.shape
+    tau_m = dm.kt_out * inp.current if tau_m is None else tau_m
+    grav = np.array([dm.gravity(list(q)) for q in inp.theta]).reshape(n, nj)
+    kf_out, sig, smooth, nis = np.zeros((n, nj)), np.zeros((n, nj)), np.zeros((n, nj)), np.zeros((n, nj))
+    xs, ps = np.zeros((n, nj, 3)), np.zeros((n, nj, 3, 3))
+    omega_hat = np.zeros((n, nj))
+    for j in range(nj):
         kp = kf_params[j]
         kf = Kf3(kp, (float(inp.theta[0, j]), 0.0, 0.0))
         run = FilterRun(
@@ -380,7 +405,8 @@ def estimate(inp: Inputs, dm: DeviceModel, kf_params: list[KfParams], k_o: float
         xs[:, j], ps[:, j] = run.x, run.p
         omega_hat[:, j] = run.x[:, 1]
     om = omega_map(tau_m, grav)
-    mo = momentum_observer(dm.model, k_o, inp.theta, omega_hat, tau_m, inp.dt)
+    mo = momentum_observer(dm.model, k_o, inp.theta, omega_hat, tau_m, inp.dt,
+                           None if nj == 2 else dm.gravity)
     return Estimates(kf_out, sig, smooth, om, mo, nis, xs, ps)
 
 
@@ -887,7 +913,7 @@ def offline_params(profile: Any, dm: DeviceModel, cal: dict[str, float], dt: flo
     added a step by DirectionalKf)."""
     vref, bits = profile.number("adc.vref", positive=True), int(profile.number("adc.bits", positive=True))
     out = []
-    for j in range(2):
+    for j in range(dm.n_joints):
         per = cal[f"POT{j + 1}_DEG_PER_COUNT"]
         noise = math.radians(profile.number("potentiometer.noise") / (vref / (1 << bits)) * per)
         out.append(default_params(dm.model.m[j], dt, per, noise_rad=noise, q_tau=q_tau, q_acc=Q_MODEL))
@@ -907,8 +933,8 @@ def duty_in_effect(duty: np.ndarray) -> np.ndarray:
 def estimate_run(adc: np.ndarray, duty: np.ndarray, profile: Any, current_source: str, dt: float,
                  k_o: float = 50.0, q_tau: float = Q_TAU,
                  modes: tuple[Mode, ...] | None = IMM_MODES) -> Estimates:
-    """Every estimator over one run's firmware inputs: ``adc`` (n, 4) counts, ``duty`` (n, 2)
-    the firmware's commands. ``kf`` is the offline filter (the IMM of DirectionalKf models,
+    """Every estimator over one run's firmware inputs (a pwm device of N joints): ``adc`` (n, 2N)
+    counts, ``duty`` (n, N) the firmware's commands. ``kf`` is the offline filter (the IMM of DirectionalKf models,
     or with ``modes=None`` one DirectionalKf of ``q_tau``), ``kf_firmware`` the firmware's
     filter on the nominal input; the baselines run on the firmware's inputs. ``smoothed`` is
     the RTS smoother of the single filter of ``q_tau`` (an IMM's combined output is no
@@ -917,8 +943,9 @@ def estimate_run(adc: np.ndarray, duty: np.ndarray, profile: Any, current_source
     signed = duty if current_source == "vnh5019" else None
     inp = inputs_from_counts(adc.astype(float), cal, dt, signed)
     fw = estimate(inp, dm, kf_params_for(dm, cal, dt), k_o)
-    theta = np.stack([pot_angles(adc[:, j], profile) for j in range(2)], axis=1)
-    grav = np.array([dm.model.gravity([a, b]) for a, b in theta])
+    nj = dm.n_joints
+    theta = np.stack([pot_angles(adc[:, j], profile) for j in range(nj)], axis=1)
+    grav = np.array([dm.gravity(list(row)) for row in theta]).reshape(len(theta), nj)
     params = offline_params(profile, dm, cal, dt, q_tau)
     drive = drivetrain(profile, current_source)
     # the smoother runs back over the single filter that keeps tau_ext's random walk in P while
@@ -927,10 +954,74 @@ def estimate_run(adc: np.ndarray, duty: np.ndarray, profile: Any, current_source
                              walk_while_stuck=True)
     run = single if modes is None else run_directional(params, drive, theta, inp.current,
                                                        duty_in_effect(duty), grav, modes=modes)
-    smooth = np.zeros((len(theta), 2))
-    for j in range(2):
+    smooth = np.zeros((len(theta), nj))
+    for j in range(nj):
         lane = FilterRun(single.x[:, j], single.p[:, j], single.x_prior[:, j], single.p_prior[:, j],
                          single.nis[:, j])
         smooth[:, j] = rts_smooth(params[j], lane)[0][:, 2]
     return Estimates(run.tau, run.sigma, smooth, fw.omega_map, fw.momentum, run.nis, run.x,
                      run.covariance(), kf_firmware=fw.kf, regime=run.regime)
+
+
+# -- the torque class: a drive in torque mode, no current sensor -------------------------------
+
+
+def torque_commands(dac: np.ndarray, calibration: dict[str, float]) -> np.ndarray:
+    """(n, N) N.m: each torque drive's commanded joint torque from its D/A counts, as the firmware
+    computes the counts (docs/protocol.md "Torque drives"), inverted: (counts - DAC_ZERO_COUNTS)
+    DAC_VOLTS_PER_COUNT TQ{j}_NM_PER_VOLT."""
+    dac = np.asarray(dac, dtype=float)
+    out = np.zeros(dac.shape)
+    volts = calibration["DAC_VOLTS_PER_COUNT"]
+    for j in range(dac.shape[1]):
+        out[:, j] = (dac[:, j] - calibration["DAC_ZERO_COUNTS"]) * volts * calibration[f"TQ{j + 1}_NM_PER_VOLT"]
+    return out
+
+
+def torque_device_masses(profile: Any, q0: list[float], dt: float) -> list[float]:
+    """The firmware's MODEL_M{j} of an all-torque device at the starting pose ``q0`` (rad): the
+    diagonal of the plant's mass matrix there, as the loop sends it (rig/loop.py torque_model)."""
+    from rig.loop import torque_model
+    from sim.exoskeleton import ExoskeletonPlant
+
+    plant = ExoskeletonPlant(profile, dt)
+    try:
+        model = torque_model(profile, plant, q0)
+    finally:
+        plant.close()
+    return [model[f"MODEL_M{j + 1}"] for j in range(len(profile.joints))]
+
+
+def estimate_torque_run(adc: np.ndarray, dac: np.ndarray, profile: Any, dt: float, masses: list[float],
+                        k_o: float = 50.0, cmd_tick: np.ndarray | None = None) -> Estimates:
+    """Every estimator over a run of an all-torque device (the exoskeleton): ``adc`` the SENSOR's
+    counts (the N pots first; the F/T channels and the dead-man after them are not used),
+    ``dac`` (n, N) the D/A counts commanded, ``masses`` the firmware's MODEL_M{j}; ``cmd_tick``
+    the record's (-1 before the first command: the drives at 0 V, whatever ``dac`` holds).
+
+    A torque drive has no current sensor: every estimator's drive torque is the commanded one
+    (:func:`torque_commands`, the command in force over the tick before, as the firmware's own
+    filter has it: fw.c takes the command for a torque drive), with the firmware's nominal model
+    of such a device (rig/loop.py torque_model: the springs balance the arm, no gravity or
+    friction model). The filter is the firmware's 3-state filter (Kf3, kf_params_for's noise from
+    the pot's quantisation): ``kf`` and ``kf_firmware`` are the same; the pwm class's offline
+    filter models a gear train back-driven through a current sensor, which a torque drive does
+    not have."""
+    from virtual_device.torque_device import TorqueDevice
+
+    nj = len(profile.joints)
+    cal = TorqueDevice(profile, dt, 0).firmware_calibration()
+    adc = np.asarray(adc, dtype=float)
+    theta = np.zeros((len(adc), nj))
+    for j in range(nj):
+        theta[:, j] = np.radians((adc[:, j] - cal[f"POT{j + 1}_ZERO_COUNTS"]) * cal[f"POT{j + 1}_DEG_PER_COUNT"])
+    dac = np.array(dac, dtype=float)[:, :nj]
+    if cmd_tick is not None:
+        dac[np.asarray(cmd_tick) < 0] = cal["DAC_ZERO_COUNTS"]
+    tau = torque_commands(dac, cal)
+    md = Model(m=tuple(masses), g1a=0.0, g1b=0.0, fric_b=(0.0,) * nj, fric_c=(0.0,) * nj)  # type: ignore[arg-type]
+    dm = DeviceModel(0.0, md, nj)
+    params = [default_params(masses[j], dt, cal[f"POT{j + 1}_DEG_PER_COUNT"]) for j in range(nj)]
+    est = estimate(Inputs(theta, tau, dt), dm, params, k_o, tau_m=tau)
+    est.kf_firmware = est.kf
+    return est

@@ -34,7 +34,9 @@ from rig.estimator import (
     drivetrain,
     duty_in_effect,
     estimate_run,
+    estimate_torque_run,
     offline_params,
+    torque_device_masses,
     pot_angles,
     run_directional,
 )
@@ -251,6 +253,20 @@ def run_profile(log: Log) -> Profile:
 
     sc = tomllib.loads(str(meta.get("scenario_text", ""))).get("scenario", {})
     return load_profile(str(sc.get("profile", "cervical_orthosis")))
+
+
+def run_initial_q(log: Log, n_joints: int) -> list[float]:
+    """The run's starting pose (rad): its scenario's ``initial.q_deg`` (the log's scenario text),
+    else every joint at 0."""
+    import tomllib
+
+    try:
+        q = tomllib.loads(str(log.meta.get("scenario_text", ""))).get("initial", {}).get("q_deg")
+    except tomllib.TOMLDecodeError:
+        q = None
+    if not isinstance(q, list) or len(q) != n_joints:
+        return [0.0] * n_joints
+    return [math.radians(float(x)) for x in q]
 
 
 def run_dt(log: Log) -> float:
@@ -746,14 +762,21 @@ def estimate_log_summary(log_path: Path) -> dict[str, Any]:
     profile, dt = run_profile(log), run_dt(log)
     source = str(log.meta.get("current_sensor", "phidgets"))
     t = log.ticks
-    est = estimate_run(t["adc"], t["duty"], profile, source, dt)
+    nj = len(profile.joints)
+    if "dac" in (t.dtype.names or ()):  # a torque-class device: the commanded torque, no current
+        est = estimate_torque_run(t["adc"], t["dac"], profile, dt,
+                                  torque_device_masses(profile, run_initial_q(log, nj), dt),
+                                  cmd_tick=t["cmd_tick"])
+        source = "none (torque drives: the commanded torque)"
+    else:
+        est = estimate_run(t["adc"], t["duty"], profile, source, dt)
     per: dict[str, Any] = {}
     out: dict[str, Any] = {"log": str(log_path), "ticks": len(t), "profile": profile.name, "dt": dt,
                            "current_sensor": source, "estimators": per}
     for name in ESTIMATORS:
         per[name] = [
             metrics(getattr(est, name)[:, j], t["tau_ext"][:, j], t["t"], t["dq"][:, j], None)
-            for j in range(2)
+            for j in range(nj)
         ]
     np.savez(
         log_path.with_suffix(".estimates.npz"),

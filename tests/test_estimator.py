@@ -462,3 +462,110 @@ def test_the_release_of_a_held_push_does_not_overshoot() -> None:
     run = _run_modes(dr, kp, theta, cur, IMM_MODES)
     err = run.tau[k0:, 0] - truth[k0:]
     assert np.abs(err).max() < 1.2 * 0.11
+
+
+# -- N joints, and the torque class ------------------------------------------------------------
+
+def _estimate_cli(log: Path, capsys: pytest.CaptureFixture[str]) -> dict:  # type: ignore[type-arg]
+    assert main(["estimate", str(log), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)  # type: ignore[no-any-return]
+
+
+def test_rig_estimate_on_a_one_joint_device(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`rig estimate` on the one-joint example (a pwm device): every estimator, one joint."""
+    from rig import Run, load_scenario
+    from rig.scenario import SCENARIO_DIR
+
+    sc = load_scenario(SCENARIO_DIR / "one_joint_swing.toml")
+    sc.duration = 1.0
+    res = Run(sc, tmp_path, firmware="inproc").execute()
+    assert res.error is None
+    out = _estimate_cli(res.log, capsys)
+    assert set(out["estimators"]) == {"kf", "kf_firmware", "smoothed", "omega_map", "momentum"}
+    for name, per_joint in out["estimators"].items():
+        assert len(per_joint) == 1 and np.isfinite(per_joint[0]["rmse_nm"]), name
+    npz = np.load(res.log.with_suffix(".estimates.npz"))
+    assert npz["kf"].shape == npz["truth"].shape == (1000, 1)
+    # the text output names the joint(s) it has
+    assert main(["estimate", str(res.log)]) == 0
+    text = capsys.readouterr().out
+    assert "RMSE q1 " in text and "q2" not in text
+
+
+def test_the_estimators_run_on_three_pwm_joints(tmp_path: Path) -> None:
+    """estimate_run takes the joint count from the profile: N pots and N currents, N duties."""
+    from rig.estimator import estimate_run
+    from tests.test_njoint_device import chain_urdf, three_joint_text
+    from virtual_device import VirtualDevice, load_profile
+
+    (tmp_path / "chain.urdf").write_text(chain_urdf())
+    (tmp_path / "chain.toml").write_text(three_joint_text())
+    prof = load_profile(tmp_path / "chain.toml")
+    dev = VirtualDevice(prof, 1e-3, 0)
+    cal = dev.firmware_calibration()
+    n = 300
+    adc = np.zeros((n, 6))
+    for j in range(3):
+        adc[:, j] = round(cal[f"POT{j + 1}_ZERO_COUNTS"])
+        adc[:, 3 + j] = round(cal[f"CUR{j + 1}_ZERO_COUNTS"])
+    est = estimate_run(adc, np.zeros((n, 3)), prof, "phidgets", 1e-3)
+    for name in ("kf", "kf_firmware", "smoothed", "omega_map", "momentum", "sigma"):
+        a = getattr(est, name)
+        assert a.shape == (n, 3) and np.all(np.isfinite(a)), name
+    # the third joint at rest, no current: nothing there to estimate
+    assert np.abs(est.kf_firmware[:, 2]).max() < 5e-3
+
+
+def test_the_torque_class_estimates_with_the_commanded_torque(tmp_path: Path) -> None:
+    """A torque drive has no current sensor: the filter's input is the drive's commanded torque
+    (the D/A counts through TQ{j}_NM_PER_VOLT), as the firmware's own filter has it (fw.c). A
+    joint of the exoskeleton's calibration driven by a known command against a constant
+    patient torque: the filter finds the patient's torque."""
+    from rig.estimator import estimate_torque_run
+    from virtual_device import load_profile
+    from virtual_device.torque_device import TorqueDevice
+
+    prof = load_profile("upper_limb_exoskeleton")
+    dt, n, m = 1e-3, 3000, 0.05
+    cal = TorqueDevice(prof, dt, 0).firmware_calibration()
+    nj = len(prof.joints)
+    zero, vpc = cal["DAC_ZERO_COUNTS"], cal["DAC_VOLTS_PER_COUNT"]
+    dac = np.full((n, nj), round(zero))
+    per = [1.0 / (vpc * cal[f"TQ{j + 1}_NM_PER_VOLT"]) for j in range(nj)]  # counts per N.m
+    # joint 3: a patient's 0.4 N.m from 0.5 s, the command a sinusoid of 0.3 N.m (whole counts)
+    t = np.arange(n) * dt
+    cmd = np.round(0.3 * np.sin(2 * np.pi * 0.5 * t) * per[2])
+    dac[:, 2] = zero + cmd
+    tau_cmd = cmd / per[2]
+    truth = np.where(t >= 0.5, 0.4, 0.0)
+    q, dq = np.zeros(n), 0.0
+    for k in range(1, n):  # the joint a pure inertia m, the command in force over the tick before
+        acc = (tau_cmd[k - 1] + truth[k - 1]) / m
+        dq += acc * dt
+        q[k] = q[k - 1] + dq * dt
+    adc = np.zeros((n, nj))
+    for j in range(nj):
+        adc[:, j] = round(cal[f"POT{j + 1}_ZERO_COUNTS"])
+    adc[:, 2] = np.round(cal["POT3_ZERO_COUNTS"] + np.degrees(q) / cal["POT3_DEG_PER_COUNT"])
+    est = estimate_torque_run(adc, dac, prof, dt, masses=[m] * nj)
+    assert est.kf.shape == (n, nj) and est.regime is None
+    late = t > 1.5
+    assert np.abs(est.kf[late, 2] - 0.4).max() < 0.05
+    assert np.abs(est.kf[:, [0, 1, 3, 4, 5, 6]]).max() < 1e-6  # the still joints: nothing
+    assert abs(float(np.mean(est.momentum[late, 2])) - 0.4) < 0.02  # the observer: on the KF's noisy rate
+
+
+def test_rig_estimate_on_the_exoskeleton(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`rig estimate` on a run of the exoskeleton (torque drives, no current sensor): seven joints
+    of every estimator, the filter on the commanded torque."""
+    from rig import Run, load_scenario
+
+    sc = load_scenario("exo_shoulder_rotation")
+    sc.duration = 0.5
+    res = Run(sc, tmp_path, firmware="inproc").execute()
+    assert res.error is None
+    out = _estimate_cli(res.log, capsys)
+    for name, per_joint in out["estimators"].items():
+        assert len(per_joint) == 7 and all(np.isfinite(x["rmse_nm"]) for x in per_joint), name
+    assert main(["estimate", str(res.log)]) == 0
+    assert "RMSE q1..q7" in capsys.readouterr().out
