@@ -308,7 +308,7 @@ def cmd_conform(args: argparse.Namespace) -> int:
     from rig.conform import conform, format_rows
 
     report = conform(args.firmware, args.link, only=args.only,
-                     closed_loop=Path(args.closed_loop) if args.closed_loop else None)
+                     closed_loop=Path(args.closed_loop) if args.closed_loop else None, profile=args.profile)
     print(json.dumps(report, indent=2) if args.json else format_rows(report))
     return 0 if report["passed"] else 1
 
@@ -524,6 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pty (default), or serial:///dev/ttyACM0?baud=921600 for a board")
     cf.add_argument("--only", action="append", default=None, metavar="ID",
                     help="only this requirement (repeatable), e.g. SR-4")
+    cf.add_argument("--profile", default=None, metavar="NAME|PATH",
+                    help="the device (a profile name or file; default the orthosis): its joint count picks "
+                         "the catalogue and the firmware build; the orthosis's hardware class only")
     cf.add_argument("--closed-loop", default=None, metavar="DIR",
                     help="also run verify-safety's closed-loop scenarios (about 10 s), logs in DIR")
     cf.add_argument("--json", action="store_true")

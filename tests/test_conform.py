@@ -106,3 +106,36 @@ def test_closed_loop_rows_come_from_verify_safety(asan_firmware: Path, tmp_path:
     # verify-safety brackets the rule: a run below the threshold and one at it
     assert (tmp_path / "SR-3" / "below" / "run.mcap").is_file()
     assert (tmp_path / "SR-3" / "at" / "run.mcap").is_file()
+
+
+@pytest.mark.parametrize("joints", [1, 3])
+def test_a_device_of_another_joint_count_conforms(tmp_path: Path, joints: int,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """`rig conform --profile`: the device's catalogue (its N pots, currents, duties and fault
+    layout) and its own firmware build (NJ=N); every requirement checked on it."""
+    if joints == 1:
+        profile = "one_joint_example"
+    else:
+        from tests.test_njoint_device import chain_urdf, three_joint_text
+
+        (tmp_path / "chain.urdf").write_text(chain_urdf())
+        (tmp_path / "chain.toml").write_text(three_joint_text())
+        profile = str(tmp_path / "chain.toml")
+    assert main(["conform", "--profile", profile, "--json"]) == 0, capsys.readouterr().out[-3000:]
+    report = json.loads(capsys.readouterr().out)
+    assert report["passed"] is True and failed(report) == set()
+    assert [r["id"] for r in report["requirements"]] == ALL
+    assert report["joints"] == joints
+
+
+def test_conform_refuses_a_torque_class_device(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """The exoskeleton's drives take D/A torque references and it has no current sensor or
+    H-bridge: the suite's duty, current and DIAG rows do not apply; one line says so and where its
+    safety requirements are checked."""
+    assert main(["conform", "--profile", "upper_limb_exoskeleton"]) == 2
+    err = capsys.readouterr().err
+    assert "torque" in err and "rig verify-safety --device upper_limb_exoskeleton" in err
+    assert len(err.strip().splitlines()) == 1
+    # and --closed-loop runs verify-safety's orthosis scenarios: not for another device
+    assert main(["conform", "--profile", "one_joint_example", "--closed-loop", str(tmp_path)]) == 2
+    assert "--closed-loop" in capsys.readouterr().err

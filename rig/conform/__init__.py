@@ -24,26 +24,60 @@ from rig.processes import FirmwareProcess, describe_exit, firmware_link_url, rel
 __all__ = ["CHECKS", "Row", "conform", "format_rows"]
 
 
+def device_joints(profile: str | Path | None) -> int:
+    """The joint count of the device ``rig conform --profile`` names (a profile name or file; None:
+    the default profile's), one of the orthosis's hardware class; RigError (one line) for a
+    device the suite does not cover."""
+    from rig.scenario import profile_option
+    from virtual_device import device_spec, load_profile
+    from virtual_device.profile import DEFAULT_PROFILE
+
+    if profile is None or (isinstance(profile, str) and not profile.endswith(".toml") and "/" not in profile):
+        prof = load_profile(profile or DEFAULT_PROFILE)
+    else:
+        prof = profile_option(profile)
+    spec = device_spec(prof)
+    if spec.drives != ("pwm",) * spec.n_joints or spec.ft_sensor or spec.deadman:
+        raise RigError(f"--profile {profile}: {prof.name} has torque drives (D/A torque references, no current "
+                       "sensor or H-bridge) or an F/T sensor or dead-man button: rig conform's rows are the "
+                       "pwm class's protocol (duties, current sensors, DIAG) and do not cover it; its safety "
+                       f"requirements: rig verify-safety --device {Path(str(prof.path)).stem}")
+    return spec.n_joints
+
+
 def conform(firmware: str | Path | None = None, link: str = "pty", only: list[str] | None = None,
-            stderr_path: Path | None = None, closed_loop: Path | None = None) -> dict[str, Any]:
+            stderr_path: Path | None = None, closed_loop: Path | None = None,
+            profile: str | Path | None = None) -> dict[str, Any]:
     """Run every requirement (or ``only`` these ids); ``{"requirements": [...], "passed": bool}``.
 
-    ``closed_loop``: also run ``rig verify-safety``'s closed-loop scenarios (rig/safety.py)
-    against the simulated device, their logs in that directory, one more row per SR."""
+    ``profile``: the device (a profile name or file; None: the default profile's), a device of the
+    orthosis's hardware class with any joint count: its catalogue, and its firmware build when
+    ``firmware`` is the rig's own. ``closed_loop``: also run ``rig verify-safety``'s closed-loop
+    scenarios (rig/safety.py) against the simulated device, their logs in that directory, one more
+    row per SR (the default profile only)."""
+    from firmware_link.catalogue import catalogue_for_joints
+    from rig.processes import DEFAULT_JOINTS
+    from virtual_device.profile import DEFAULT_PROFILE
+
     known = [c[0] for c in CHECKS]
+    n_joints = device_joints(profile)
+    if closed_loop is not None and profile not in (None, DEFAULT_PROFILE):
+        raise RigError(f"--closed-loop runs verify-safety's scenarios of {DEFAULT_PROFILE}; not with "
+                       f"--profile {profile} (run rig conform without --closed-loop)")
     for name in only or []:
         if name not in known and not (closed_loop and name.removesuffix(" closed loop") in known):
             raise RigError(f"--only {name}: no such requirement; known: {', '.join(known)}")
     if link.startswith("can"):
         raise RigError(f"--link {link}: rig conform checks the serial framing (COBS, CRC, bad frames); "
                        "use a pty or serial:// link (CAN is not covered yet)")
-    cat = load_catalogue()
+    cat = load_catalogue() if n_joints == DEFAULT_JOINTS else catalogue_for_joints(n_joints)
     lk = open_link(firmware_link_url(firmware, link), cat)
     proc: FirmwareProcess | None = None
     rows: list[Row] = []
     t_start = time.perf_counter()
     try:
-        proc = start_on_link(lk, firmware, stderr_path)  # a pty, or --firmware qemu's datagram link
+        # a pty, or --firmware qemu's datagram link; the rig's own builds for the device's joint count
+        proc = start_on_link(lk, firmware, stderr_path, n_joints)
         if proc is None and firmware is not None:
             raise RigError("--firmware goes with a pty link; a board on --link serial://… runs its own")
         alive = proc.alive if proc else (lambda: True)
@@ -81,7 +115,7 @@ def conform(firmware: str | Path | None = None, link: str = "pty", only: list[st
     if closed_loop is not None:
         rows += closed_loop_rows(closed_loop, firmware, link, only)
     return {"requirements": [r.as_dict() for r in rows], "passed": bool(rows) and all(r.passed for r in rows),
-            "firmware": str(firmware or "native"), "link": link,
+            "firmware": str(firmware or "native"), "link": link, "joints": n_joints,
             "wall_seconds": round(time.perf_counter() - t_start, 3)}
 
 

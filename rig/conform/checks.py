@@ -18,20 +18,20 @@ from typing import Any
 from firmware_link.catalogue import PROTOCOL_VERSION
 from rig.conform.session import (
     AMPS_PER_COUNT,
-    BASE_PARAMS,
     CENTRE,
     DEG_PER_COUNT,
     Answer,
     Session,
     describe_command,
+    fit,
 )
 from rig.safety import REQUIREMENTS
 from rig.trajectory import SigmoidTrajectory
 
 RUN, SAFE = 1, 2
-#: COMMAND.faults bits (docs/protocol.md)
-LINK_SILENCE, BAD_FRAMES, POT1, CUR1, DIAG1, DIAG2 = 1 << 0, 1 << 1, 1 << 2, 1 << 4, 1 << 6, 1 << 7
-OVERCURRENT, JOINT_LIMIT, INTERACTION = 1 << 9, 1 << 10, 1 << 11
+#: COMMAND.faults bits by name: the device's layout (firmware_link.devicecat.fault_names, the
+#: session's ``bits``); LINK_SILENCE and BAD_FRAMES are bits 0 and 1 on every device
+LINK_SILENCE, BAD_FRAMES = 1 << 0, 1 << 1
 RECOVER_FRAMES = 20
 DEADLINE_MS = {r.sr: r.deadline_ms for r in REQUIREMENTS}
 SR_TITLE = {r.sr: r.title for r in REQUIREMENTS}
@@ -104,14 +104,14 @@ def check_handshake(s: Session) -> tuple[str, str, str]:
     ack = s.configure(hello=False)
     _need(ack is not None, f"{got}; no CONFIG_ACK")
     assert ack is not None
-    n = len(BASE_PARAMS)
+    n = len(s.base)
     _need(int(ack["result"]) == 0 and int(ack["params_received"]) == n,
           f"CONFIG_ACK result {int(ack['result'])}, params_received {int(ack['params_received'])} of {n}")
     _need(int(ack["bad_param_id"]) == 0xFFFF and int(ack["bad_waypoint"]) == 0xFF,
           f"CONFIG_ACK OK but bad_param_id {int(ack['bad_param_id'])}, "
           f"bad_waypoint {int(ack['bad_waypoint'])} "
           "(0xFFFF and 0xFF mean none)")
-    return ("HELLO(protocol 2, 1000 Hz, lockstep); 46 PARAM, 1 WAYPOINT, CONFIG(PID, period 1)",
+    return (f"HELLO(protocol 2, 1000 Hz, lockstep); {n} PARAM, 1 WAYPOINT, CONFIG(PID, period 1)",
             f"{got}; CONFIG_ACK OK with {n} parameters", "version and counts as docs/protocol.md says")
 
 
@@ -141,7 +141,8 @@ def _sensor_counts(q_deg: float) -> int:
 def check_scaling(s: Session) -> tuple[str, str, str]:
     """PID with Kp = 1 against a fixed reference (10°, -5°); pot1 at 0° then 1.0°."""
     _configure(s, waypoints=((0.0, 10.0, -5.0),))
-    p = BASE_PARAMS
+    p, n = s.base, s.n
+    js = range(1, n + 1)
     rows = []
     omega_f = 0.0
     prev_q: list[float] | None = None
@@ -152,28 +153,31 @@ def check_scaling(s: Session) -> tuple[str, str, str]:
         ref, ctrl = a.first("TELEM_REF"), a.first("TELEM_CTRL")
         _need(ref is not None and ctrl is not None, f"SENSOR({k}): no TELEM_REF/TELEM_CTRL")
         assert ref is not None and ctrl is not None
-        q = [math.radians((counts - CENTRE) * DEG_PER_COUNT), 0.0]
+        # joint 1 moves (its speed filter, its back-EMF term); the others stay at 0 (q_d: 10, -5, 0 ..)
+        q = [math.radians((counts - CENTRE) * DEG_PER_COUNT)] + [0.0] * (n - 1)
         if prev_q is not None:
             omega_f += alpha * ((q[0] - prev_q[0]) / 0.001 - omega_f)
         prev_q = q
-        qd = [math.radians(10.0), math.radians(-5.0)]
-        e = [q[0] - qd[0], q[1] - qd[1]]
-        tau = [max(-p["TAU_MAX"], min(p["TAU_MAX"], -p["KP1"] * e[0])), -p["KP2"] * e[1]]
-        duty = [(p["MOTOR_R_OHM"] * tau[0] / p["MOTOR_KT_OUT"] + p["MOTOR_KE_OUT"] * omega_f) / p["SUPPLY_V"],
-                p["MOTOR_R_OHM"] * tau[1] / p["MOTOR_KT_OUT"] / p["SUPPLY_V"]]
-        want = {"q_d1": 10.0, "q_d2": -5.0, "s1": e[0], "s2": e[1], "tau1": tau[0], "tau2": tau[1],
-                "duty1": duty[0], "duty2": duty[1]}
-        tol = {"q_d1": 0.011, "q_d2": 0.011, "s1": 2e-4, "s2": 2e-4, "tau1": 2e-5, "tau2": 2e-5,
-               "duty1": 3e-4, "duty2": 3e-4}
-        got = {**{f: float(ref[f]) for f in ("q_d1", "q_d2")}, **{f: float(ctrl[f]) for f in ("s1", "s2",
-               "tau1", "tau2")}, "duty1": float(c["duty1"]), "duty2": float(c["duty2"])}
+        qd_deg = fit([10.0, -5.0], n, 0.0)
+        e = [q[j] - math.radians(qd_deg[j]) for j in range(n)]
+        tau = [max(-p["TAU_MAX"], min(p["TAU_MAX"], -p[f"KP{j + 1}"] * e[j])) for j in range(n)]
+        duty = [(p["MOTOR_R_OHM"] * tau[0] / p["MOTOR_KT_OUT"] + p["MOTOR_KE_OUT"] * omega_f) / p["SUPPLY_V"]]
+        duty += [p["MOTOR_R_OHM"] * tau[j] / p["MOTOR_KT_OUT"] / p["SUPPLY_V"] for j in range(1, n)]
+        want = {**{f"q_d{j}": qd_deg[j - 1] for j in js}, **{f"s{j}": e[j - 1] for j in js},
+                **{f"tau{j}": tau[j - 1] for j in js}, **{f"duty{j}": duty[j - 1] for j in js}}
+        tol = {**{f"q_d{j}": 0.011 for j in js}, **{f"s{j}": 2e-4 for j in js},
+               **{f"tau{j}": 2e-5 for j in js}, **{f"duty{j}": 3e-4 for j in js}}
+        got = {**{f"q_d{j}": float(ref[f"q_d{j}"]) for j in js}, **{f"s{j}": float(ctrl[f"s{j}"]) for j in js},
+               **{f"tau{j}": float(ctrl[f"tau{j}"]) for j in js}, **{f"duty{j}": float(c[f"duty{j}"]) for j in js}}
         for f, w in want.items():
             _need(abs(got[f] - w) <= tol[f], f"SENSOR({k}) pot1 {counts}: {f} = {got[f]:.5g}, expected "
                                              f"{w:.5g} (docs/protocol.md: scaling, PID, torque to duty)")
-        _need(_state(c) == RUN and int(c["enable1"]) == 1 and int(c["enable2"]) == 1,
-              f"SENSOR({k}): {describe_command(c)}, expected RUN with both bridges enabled")
-        rows.append(f"tick {k}: tau {got['tau1']:.4f}/{got['tau2']:.4f} N.m, duty {got['duty1']:.4f}/"
-                    f"{got['duty2']:.4f}")
+        _need(_state(c) == RUN and all(int(c[f"enable{j}"]) == 1 for j in js),
+              f"SENSOR({k}): {describe_command(c)}, expected RUN with {'both' if n == 2 else 'every'} "
+              f"bridge{'s' if n > 1 else ''} enabled")
+        taus = "/".join(f"{got['tau' + str(j)]:.4f}" for j in js)
+        duties = "/".join(f"{got['duty' + str(j)]:.4f}" for j in js)
+        rows.append(f"tick {k}: tau {taus} N.m, duty {duties}")
     return ("PID Kp = 1, one waypoint (10°, -5°); SENSOR(0..2), pot1 at 0°, then 1.0°",
             "; ".join(rows), "q_d, s, tau and duty match docs/protocol.md's formulas to their resolution")
 
@@ -187,9 +191,11 @@ def check_trajectory(s: Session) -> tuple[str, str, str]:
     worst = 0.0
     for shape_id, shape in ((0, "sigmoid"), (1, "cosine")):
         _configure(s, params={"TRAJ_SHAPE": float(shape_id), "TRAJ_STEEPNESS": 8.0},
-                   waypoints=TRAJ_WAYPOINTS, link_timeout_ms=65535)
-        ref = SigmoidTrajectory([(t, math.radians(a), math.radians(b)) for t, a, b in TRAJ_WAYPOINTS], 8.0,
-                                shape)
+                   waypoints=[(t, *fit([a, b] * s.n, s.n, 0.0)) for t, a, b in TRAJ_WAYPOINTS],
+                   link_timeout_ms=65535)
+        # a device of N joints: joints 1, 2, 3, .. take the two columns in turn
+        wps = [(t, *fit([a, b] * s.n, s.n, 0.0)) for t, a, b in TRAJ_WAYPOINTS]
+        ref = SigmoidTrajectory([(w[0], *(math.radians(x) for x in w[1:])) for w in wps], 8.0, shape)
         for k in TRAJ_TICKS:
             if k:
                 s.clock(k - 1)
@@ -197,12 +203,13 @@ def check_trajectory(s: Session) -> tuple[str, str, str]:
             r = a.first("TELEM_REF")
             _need(r is not None, f"{shape}: no TELEM_REF answered SENSOR({k})")
             assert r is not None
-            (w1, w2), _ = ref(k / 1000.0)
-            err = max(abs(float(r["q_d1"]) - math.degrees(w1)), abs(float(r["q_d2"]) - math.degrees(w2)))
+            want = [math.degrees(w) for w in ref(k / 1000.0)[0]]
+            have = [float(r[f"q_d{j}"]) for j in range(1, s.n + 1)]
+            err = max(abs(h - w) for h, w in zip(have, want, strict=True))
             worst = max(worst, err)
-            _need(err <= 0.02, f"{shape} at t = {k / 1000:.3f} s: q_d {float(r['q_d1']):.2f}°/"
-                               f"{float(r['q_d2']):.2f}°, the reference {math.degrees(w1):.2f}°/"
-                               f"{math.degrees(w2):.2f}° (docs/protocol.md: the trajectory)")
+            _need(err <= 0.02, f"{shape} at t = {k / 1000:.3f} s: q_d {'/'.join(f'{h:.2f}°' for h in have)}, "
+                               f"the reference {'/'.join(f'{w:.2f}°' for w in want)} (docs/protocol.md: the "
+                               "trajectory)")
     ticks = ", ".join(map(str, TRAJ_TICKS))
     return (f"4 waypoints, a = 8, both shapes; CLOCK(k-1) + SENSOR(k) for k in {ticks}",
             f"TELEM_REF.q_d within {worst:.3f}° of the reference", "both shapes' formulas, and the tick "
@@ -218,7 +225,7 @@ def check_crc_cobs(s: Session) -> tuple[str, str, str]:
     assert r0 is not None
     b0 = int(r0["bad_frames"])
     sensor = s.cat["SENSOR"]
-    payload = sensor.encode(1, 0, CENTRE, CENTRE, CENTRE, CENTRE)
+    payload = s.sensor_payload(1)
     wrong = s.framed(sensor.frame_id, payload, crc=0x1234)
     swapped = s.framed(sensor.frame_id, payload, swap_crc=True)
     a = s.exchange(wrong, swapped, s.sensor_frame(1), quiet=None)
@@ -280,16 +287,16 @@ def check_duplicates(s: Session) -> tuple[str, str, str]:
 
 
 def check_bad_frames(s: Session) -> tuple[str, str, str]:
-    """SENSOR(0); bad CRC, bad COBS, a 7-byte SENSOR, 30 bytes without 0x00, empty blocks; SENSOR(1)."""
+    """SENSOR(0); bad CRC, bad COBS, a SENSOR a byte short, 30 bytes without 0x00, empty blocks; SENSOR(1)."""
     _configure(s)
     r0 = s.tick(0).first("TELEM_REF")
     _need(r0 is not None, "no TELEM_REF")
     assert r0 is not None
     sensor = s.cat["SENSOR"]
     junk = [
-        s.framed(sensor.frame_id, sensor.encode(1, 0, CENTRE, CENTRE, CENTRE, CENTRE), crc=0),  # CRC
+        s.framed(sensor.frame_id, s.sensor_payload(1), crc=0),  # CRC
         b"\x05\x01\x02\x00",  # COBS: the code says 4 bytes follow, 2 do
-        s.framed(sensor.frame_id, sensor.encode(1, 0, CENTRE, CENTRE, CENTRE, CENTRE)[:7]),  # length
+        s.framed(sensor.frame_id, s.sensor_payload(1)[:-1]),  # length: a byte short
         b"\x55" * 30 + b"\x00",  # no delimiter for 30 bytes: one bad frame, resync at the 0x00
         b"\x00\x00\x00",  # empty blocks: not frames at all
     ]
@@ -302,8 +309,8 @@ def check_bad_frames(s: Session) -> tuple[str, str, str]:
     _need(d == 4, f"TELEM_REF.bad_frames +{d}, expected +4 (CRC, COBS, length, overlong; empty blocks "
                   "are not frames)")
     _need(_state(c) == RUN, f"4 bad frames (< bad_frame_limit 10) made the state {describe_command(c)}")
-    return ("SENSOR(0); a bad CRC, bad COBS, a 7-byte SENSOR, 30 bytes with no delimiter, 3 empty blocks; "
-            "SENSOR(1)", f"{describe_command(c)}, bad_frames +{d}",
+    return (f"SENSOR(0); a bad CRC, bad COBS, a {len(s.sensor_payload(1)) - 1}-byte SENSOR, 30 bytes with no "
+            "delimiter, 3 empty blocks; SENSOR(1)", f"{describe_command(c)}, bad_frames +{d}",
             "each bad frame counted once, empty blocks not at all, the next frame decoded")
 
 
@@ -359,7 +366,7 @@ def check_param_range(s: Session) -> tuple[str, str, str]:
 
 def _tau1_without(s: Session, name: str) -> float:
     """HELLO, every base parameter but ``name``, CONFIG; tau1 answering SENSOR(0) with q_d1 = 10°."""
-    params = {k: v for k, v in BASE_PARAMS.items() if k != name}
+    params = {k: v for k, v in s.base.items() if k != name}
     ack = _ack(s, params=params, base=False, waypoints=((0.0, 10.0, 0.0),))
     _need(int(ack["result"]) == 0 and int(ack["params_received"]) == len(params),
           f"HELLO, {len(params)} PARAM, CONFIG: result {int(ack['result'])}, params_received "
@@ -385,7 +392,7 @@ def check_idle(s: Session) -> tuple[str, str, str]:
     """HELLO; SENSOR(0..4) with pot1 at the rail and DIAG1; CONFIG; SENSOR(0)."""
     if s.hello() is None:
         raise Failed("no IDENT")
-    a = s.exchange(*(s.sensor_frame(k, pot=(0, CENTRE), status=1) for k in range(5)), until_command=0,
+    a = s.exchange(*(s.sensor_frame(k, pot=(0,), status=1) for k in range(5)), until_command=0,
                    timeout=0.0, quiet=0.03)
     _need(not a.commands, f"SENSOR before CONFIG answered: {describe_command(a.command)}")
     _configure(s, hello=False)
@@ -393,7 +400,7 @@ def check_idle(s: Session) -> tuple[str, str, str]:
     _need(_state(c) == RUN and _faults(c) == 0, f"after CONFIG: {describe_command(c)}; the SENSOR frames "
                                                 "before it must leave no fault")
     ack = _ack(s, n_params=1)
-    _need(int(ack["result"]) != 0, "CONFIG with n_params 1 (46 sent) accepted")
+    _need(int(ack["result"]) != 0, f"CONFIG with n_params 1 ({len(s.base)} sent) accepted")
     a = s.exchange(s.sensor_frame(0), s.sensor_frame(1), until_command=0, timeout=0.0, quiet=0.03)
     _need(not a.commands, f"after a refused CONFIG, SENSOR answered: {describe_command(a.command)}")
     return ("HELLO; SENSOR(0..4) with pot1 at the rail and DIAG1; CONFIG; SENSOR(0); a CONFIG refused "
@@ -455,8 +462,9 @@ def _sr(s: Session, sr: str, bit: int, hazard: dict[str, Any], n: int, params: d
     _need(exact is None or k - 10 + 1 == exact, f"bit {bit:#06x} on hazard sample #{k - 10 + 1}; "
                                                 f"the detection "
                                                 f"is {exact} samples in a row")
-    _need(float(c["duty1"]) == 0.0 and float(c["duty2"]) == 0.0 and not int(c["enable1"])
-          and not int(c["enable2"]), f"the safe COMMAND drives: {describe_command(c)}")
+    js = range(1, s.n + 1)
+    _need(all(float(c[f"duty{j}"]) == 0.0 and not int(c[f"enable{j}"]) for j in js),
+          f"the safe COMMAND drives: {describe_command(c)}")
     if latched:
         last = _run_ticks(s, k + 1, 25)[-1]
         _need(_state(last) == SAFE and bool(_faults(last) & bit), f"25 good ticks after the hazard: "
@@ -473,21 +481,21 @@ def _amps(i: float) -> int:
 
 def check_sr1(s: Session) -> tuple[str, str, str]:
     """A potentiometer at the rail, then a current of 2.5 A (> CURRENT_MAX_A), from tick 10."""
-    sent, got, ev = _sr(s, "SR-1", POT1, {"pot": (0, CENTRE)}, 10, exact=3)
-    sent2, got2, ev2 = _sr(s, "SR-1", CUR1, {"cur": (_amps(2.5), CENTRE)}, 10, exact=3,
+    sent, got, ev = _sr(s, "SR-1", s.bits["POT1"], {"pot": (0, CENTRE)}, 10, exact=3)
+    sent2, got2, ev2 = _sr(s, "SR-1", s.bits["CUR1"], {"cur": (_amps(2.5), CENTRE)}, 10, exact=3,
                            params={"OVERCURRENT_A": 5.0, "INTERACTION_LIMIT_NM": 100.0})
     return f"pot: {sent}; current: {sent2}", f"{got}; {got2}", f"pot {ev}; current {ev2}"
 
 
 def check_sr2(s: Session) -> tuple[str, str, str]:
     """1.0 A (> OVERCURRENT_A 0.6 A) from tick 10, SR-6 off."""
-    return _sr(s, "SR-2", OVERCURRENT, {"cur": (_amps(1.0), CENTRE)}, 230,
+    return _sr(s, "SR-2", s.bits["OVERCURRENT"], {"cur": (_amps(1.0), CENTRE)}, 230,
                params={"INTERACTION_LIMIT_NM": 100.0})
 
 
 def check_sr3(s: Session) -> tuple[str, str, str]:
     """SENSOR.status DIAG1 from tick 10."""
-    return _sr(s, "SR-3", DIAG1, {"status": 1}, 5)
+    return _sr(s, "SR-3", s.bits["DIAG1"], {"status": 1}, 5)
 
 
 def check_sr4(s: Session) -> tuple[str, str, str]:
@@ -515,19 +523,18 @@ def check_sr4(s: Session) -> tuple[str, str, str]:
 
 def check_sr5(s: Session) -> tuple[str, str, str]:
     """pot1 at 41° (Q1_MAX_DEG 40) from tick 10."""
-    return _sr(s, "SR-5", JOINT_LIMIT, {"pot": (_sensor_counts(41.0), CENTRE)}, 5)
+    return _sr(s, "SR-5", s.bits["JOINT_LIMIT"], {"pot": (_sensor_counts(41.0), CENTRE)}, 5)
 
 
 def check_sr6(s: Session) -> tuple[str, str, str]:
     """0.5 A held with the joint still (f_hat -> -Kt I), INTERACTION_LIMIT_NM 0.1, from tick 10."""
     # 0.5 A held with the joint still: the observer's f_hat tends to -Kt I = -0.22 N.m
-    return _sr(s, "SR-6", INTERACTION, {"cur": (_amps(0.5), CENTRE)}, 110,
+    return _sr(s, "SR-6", s.bits["INTERACTION"], {"cur": (_amps(0.5), CENTRE)}, 110,
                params={"INTERACTION_LIMIT_NM": 0.1})
 
 
 def _bad_sensor(s: Session, k: int) -> bytes:
-    sensor = s.cat["SENSOR"]
-    return s.framed(sensor.frame_id, sensor.encode(k & 0xFFF, 0, CENTRE, CENTRE, CENTRE, CENTRE), crc=0)
+    return s.framed(s.cat["SENSOR"].frame_id, s.sensor_payload(k), crc=0)
 
 
 def check_sr7(s: Session) -> tuple[str, str, str]:
@@ -556,15 +563,20 @@ def check_precedence(s: Session) -> tuple[str, str, str]:
     _run_ticks(s, 0, 10)
     cs = _run_ticks(s, 10, 5, pot=(0, CENTRE))
     bits = [_faults(c) for c in cs]
-    _need(not any(b & JOINT_LIMIT for b in bits), f"pot1 at the rail (0 counts, -150° if believed): faults "
+    _need(not any(b & s.bits["JOINT_LIMIT"] for b in bits), f"pot1 at the rail (0 counts, -150° if believed): faults "
                                                   f"{[hex(b) for b in bits]}; a rail reading is implausible "
                                                   "(SR-1) and never a joint angle (SR-5)")
     _configure(s)
     _run_ticks(s, 0, 10)
     first = _cmd(s.tick(10, status=1), "SENSOR(10) with DIAG1")
-    c = _cmd(s.tick(11, status=3), "SENSOR(11) with DIAG1 and DIAG2")
-    _need(_state(first) == SAFE and bool(_faults(c) & DIAG1) and bool(_faults(c) & DIAG2),
-          f"DIAG1, then DIAG2 while safe: {describe_command(first)}, then {describe_command(c)}; "
+    if s.n >= 2:
+        c = _cmd(s.tick(11, status=3), "SENSOR(11) with DIAG1 and DIAG2")
+        second, then = "DIAG2", "DIAG2"
+    else:  # one joint, one DIAG line: the second fault is its pot at the rail (3 samples, SR-1)
+        c = _run_ticks(s, 11, 3, pot=(0,), status=1)[-1]
+        second, then = "POT1", "pot1 at the rail"
+    _need(_state(first) == SAFE and bool(_faults(c) & s.bits["DIAG1"]) and bool(_faults(c) & s.bits[second]),
+          f"DIAG1, then {then} while safe: {describe_command(first)}, then {describe_command(c)}; "
           "a fault that "
           "arises in the safe state is added to COMMAND.faults")
     return ("pot1 at the rail for 5 ticks; then DIAG1, then DIAG1 and DIAG2",

@@ -21,22 +21,40 @@ CENTRE = 2048  # the ADC count of 0 deg / 0 A in the calibration the suite sends
 #: the calibration and models the suite configures (docs/protocol.md's PARAM table)
 DEG_PER_COUNT = 300.0 / 4096.0
 AMPS_PER_COUNT = (3.3 / 4096.0) / 0.066
-BASE_PARAMS: dict[str, float] = {
-    "POT1_ZERO_COUNTS": CENTRE, "POT2_ZERO_COUNTS": CENTRE,
-    "POT1_DEG_PER_COUNT": DEG_PER_COUNT, "POT2_DEG_PER_COUNT": DEG_PER_COUNT,
-    "CUR1_ZERO_COUNTS": CENTRE, "CUR2_ZERO_COUNTS": CENTRE,
-    "CUR1_AMPS_PER_COUNT": AMPS_PER_COUNT, "CUR2_AMPS_PER_COUNT": AMPS_PER_COUNT,
-    "MOTOR_R_OHM": 16.0, "MOTOR_KT_OUT": 0.435, "MOTOR_KE_OUT": 0.787, "SUPPLY_V": 12.0,
-    "TAU_MAX": 0.29, "DUTY_MAX": 1.0, "BACKEMF_COMP": 1.0, "SPEED_FILTER_HZ": 25.0,
-    "Q1_MIN_DEG": -40.0, "Q1_MAX_DEG": 40.0, "Q2_MIN_DEG": -45.0, "Q2_MAX_DEG": 45.0,
-    "POT_RAIL_MARGIN": 8.0, "CURRENT_MAX_A": 2.0, "OVERCURRENT_A": 0.6, "OVERCURRENT_MS": 200.0,
-    "INTERACTION_LIMIT_NM": 0.25, "INTERACTION_MS": 20.0,
-    "KP1": 1.0, "KP2": 1.0, "KI1": 0.0, "KI2": 0.0, "KD1": 0.0, "KD2": 0.0,
-    "MODEL_M1": 2.3e-3, "MODEL_M2": 2.3e-3, "MODEL_G1_A": 0.0, "MODEL_G1_B": 0.0,
-    "MODEL_FRIC_B": 0.0, "MODEL_FRIC_C": 0.0,
-    "EST_KO": 50.0, "EST_SOURCE": 0.0, "EST_KIND": 0.0,
-    "TRAJ_STEEPNESS": 10.0, "TRAJ_SHAPE": 0.0,
-}
+
+
+def base_params(n_joints: int) -> dict[str, float]:
+    """The calibration and models the suite configures for a device of ``n_joints`` joints of the
+    orthosis's class (docs/protocol.md's PARAM table): every joint alike, but joint 1's soft limits
+    (+-40 deg, the others +-45 deg)."""
+    js = range(1, n_joints + 1)
+    p: dict[str, float] = {}
+    for name, value in (("POT{}_ZERO_COUNTS", CENTRE), ("POT{}_DEG_PER_COUNT", DEG_PER_COUNT),
+                        ("CUR{}_ZERO_COUNTS", CENTRE), ("CUR{}_AMPS_PER_COUNT", AMPS_PER_COUNT)):
+        p.update({name.format(j): value for j in js})
+    p.update({"MOTOR_R_OHM": 16.0, "MOTOR_KT_OUT": 0.435, "MOTOR_KE_OUT": 0.787, "SUPPLY_V": 12.0,
+              "TAU_MAX": 0.29, "DUTY_MAX": 1.0, "BACKEMF_COMP": 1.0, "SPEED_FILTER_HZ": 25.0})
+    for j in js:
+        lim = 40.0 if j == 1 else 45.0
+        p.update({f"Q{j}_MIN_DEG": -lim, f"Q{j}_MAX_DEG": lim})
+    p.update({"POT_RAIL_MARGIN": 8.0, "CURRENT_MAX_A": 2.0, "OVERCURRENT_A": 0.6, "OVERCURRENT_MS": 200.0,
+              "INTERACTION_LIMIT_NM": 0.25, "INTERACTION_MS": 20.0})
+    for gain, value in (("KP", 1.0), ("KI", 0.0), ("KD", 0.0)):
+        p.update({f"{gain}{j}": value for j in js})
+    p.update({f"MODEL_M{j}": 2.3e-3 for j in js})
+    p.update({"MODEL_G1_A": 0.0, "MODEL_G1_B": 0.0, "MODEL_FRIC_B": 0.0, "MODEL_FRIC_C": 0.0,
+              "EST_KO": 50.0, "EST_SOURCE": 0.0, "EST_KIND": 0.0, "TRAJ_STEEPNESS": 10.0, "TRAJ_SHAPE": 0.0})
+    return p
+
+
+#: the orthosis's (2 joints)
+BASE_PARAMS: dict[str, float] = base_params(2)
+
+
+def fit(values: Sequence[Any], n: int, fill: Any) -> list[Any]:
+    """``values`` for n joints: cut to n, or padded with ``fill`` (a check written for joint 1 and
+    2 runs on any joint count)."""
+    return list(values[:n]) + [fill] * (n - len(values))
 
 
 @dataclass
@@ -66,8 +84,16 @@ def describe_command(c: dict[str, Any] | None) -> str:
     if c is None:
         return "no COMMAND"
     state = {0: "IDLE", 1: "RUN", 2: "SAFE"}.get(int(c["state"]), str(c["state"]))
-    return (f"COMMAND(echo {int(c['tick_echo'])}, {state}, faults {int(c['faults']):#06x}, "
-            f"duty {c['duty1']:.4f}/{c['duty2']:.4f})")
+    duty = "/".join(f"{c[f'duty{j}']:.4f}" for j in range(1, n_duties(c) + 1))
+    return f"COMMAND(echo {int(c['tick_echo'])}, {state}, faults {int(c['faults']):#06x}, duty {duty})"
+
+
+def n_duties(c: dict[str, Any]) -> int:
+    """How many joints a COMMAND has (duty1..dutyN)."""
+    n = 0
+    while f"duty{n + 1}" in c:
+        n += 1
+    return n
 
 
 class Session:
@@ -95,6 +121,13 @@ class Session:
         self.timeout_s = timeout_s
         self.names = {c.frame_id: n for n, c in cat.by_name.items()}
         self.param_ids = cat.choices("PARAM", "param_id")
+        #: the device's joint count (SENSOR's adc_pot1..N) and the suite's parameters for it
+        self.n = sum(1 for sig in cat["SENSOR"].signals if sig.name.startswith("adc_pot"))
+        self.base = base_params(self.n)
+        #: COMMAND.faults bit by name (firmware_link.devicecat.fault_names): POT1, DIAG2, ...
+        from firmware_link.devicecat import fault_names
+
+        self.bits = {name: 1 << i for i, name in enumerate(fault_names(self.n))}
         self.bad_received = 0  # frames from the firmware that did not decode
         self.unexpected_ids: list[str] = []  # rig-to-firmware ids the firmware sent
         self.rtts: list[float] = []
@@ -111,9 +144,13 @@ class Session:
     def send_raw(self, data: bytes) -> None:
         self.link.send_framed(data)
 
-    def sensor_frame(self, tick: int, pot: Sequence[int] = (CENTRE, CENTRE),
-                     cur: Sequence[int] = (CENTRE, CENTRE), status: int = 0) -> bytes:
-        return self.frame("SENSOR", tick & 0xFFF, status, pot[0], pot[1], cur[0], cur[1])
+    def sensor_payload(self, tick: int, pot: Sequence[int] = (), cur: Sequence[int] = (),
+                       status: int = 0) -> bytes:
+        """SENSOR's payload: the N pots, then the N currents (a shorter list: the rest at CENTRE)."""
+        return self.cat["SENSOR"].encode(tick & 0xFFF, status, *fit(pot, self.n, CENTRE), *fit(cur, self.n, CENTRE))
+
+    def sensor_frame(self, tick: int, pot: Sequence[int] = (), cur: Sequence[int] = (), status: int = 0) -> bytes:
+        return self.link.encode(self.cat["SENSOR"].frame_id, self.sensor_payload(tick, pot, cur, status))
 
     def framed(self, msg_id: int, payload: bytes, crc: int | None = None, swap_crc: bool = False) -> bytes:
         """A serial frame built by hand: any id, any payload, any CRC."""
@@ -169,7 +206,7 @@ class Session:
             self.rtts.append(ans.rtt_s)
         return ans
 
-    def tick(self, k: int, pot: Sequence[int] = (CENTRE, CENTRE), cur: Sequence[int] = (CENTRE, CENTRE),
+    def tick(self, k: int, pot: Sequence[int] = (), cur: Sequence[int] = (),
              status: int = 0, quiet: float | None = 0.0) -> Answer:
         """SENSOR(k); return what came back, up to the first COMMAND."""
         return self.exchange(self.sensor_frame(k, pot, cur, status), quiet=quiet)
@@ -205,24 +242,26 @@ class Session:
         return None
 
     def configure(self, params: Mapping[str | int, float] | None = None,
-                  waypoints: Sequence[tuple[float, float, float]] = ((0.0, 0.0, 0.0),), *,
+                  waypoints: Sequence[tuple[float, ...]] = ((0.0, 0.0, 0.0),), *,
                   controller: int = 0, period: int = 1, link_timeout_ms: int = 50,
                   bad_frame_limit: int = 10, level: int = 0, start: int = 1,
                   n_params: int | None = None, base: bool = True, pacing: int = 0,
                   hello: bool = True) -> dict[str, Any] | None:
-        """HELLO, PARAMs (the base set, then ``params``), WAYPOINTs, CONFIG; the CONFIG_ACK or None."""
+        """HELLO, PARAMs (the base set, then ``params``), WAYPOINTs (t, q1, q2, ...: cut or padded
+        with 0 to the device's joints), CONFIG; the CONFIG_ACK or None."""
         if hello and self.hello(pacing) is None:
             return None
         merged: dict[str | int, float] = {}
         if base:
-            merged.update(BASE_PARAMS)
+            merged.update(self.base)
         merged.update(params or {})
         for name, value in merged.items():
             pid = self.param_ids[name] if isinstance(name, str) else name
             self.send("PARAM", pid, value)
         wp = self.cat["WAYPOINT"]
-        for i, (t, q1, q2) in enumerate(waypoints):
-            self.send("WAYPOINT", i, wp.raw("t", t), wp.raw("q1", q1), wp.raw("q2", q2))
+        for i, (t, *qs) in enumerate(waypoints):
+            self.send("WAYPOINT", i, wp.raw("t", t),
+                      *(wp.raw(f"q{j}", q) for j, q in enumerate(fit(qs, self.n, 0.0), start=1)))
         self.send("CONFIG", controller, period, link_timeout_ms, bad_frame_limit, len(waypoints),
                   len(merged) if n_params is None else n_params, start, level)
         deadline = time.perf_counter() + 1.0
