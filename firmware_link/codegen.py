@@ -350,20 +350,17 @@ static inline const char *fw_fuzz_command_breach(const struct proto_msgs_command
 
 
 def _param_choices(spec: DeviceSpec) -> list[tuple[str, int]]:
-    import cantools
+    from firmware_link.catalogue import catalogue_for
 
-    db = cantools.database.load_string(catalogue_dbc(spec), database_format="dbc", strict=True)
-    sig = db.get_message_by_name("PARAM").get_signal_by_name("param_id")
-    return [(str(v), int(k)) for k, v in (sig.choices or {}).items()]
+    return list(catalogue_for(spec).choices("PARAM", "param_id").items())
 
 
 def _duty_scale(spec: DeviceSpec) -> float:
-    import cantools
+    from firmware_link.catalogue import catalogue_for
 
     if not spec.pwm_joints:
         return 1.0
-    db = cantools.database.load_string(catalogue_dbc(spec), database_format="dbc", strict=True)
-    return float(db.get_message_by_name("COMMAND").get_signal_by_name(f"duty{spec.pwm_joints[0]}").scale)
+    return float(catalogue_for(spec)["COMMAND"].scale(f"duty{spec.pwm_joints[0]}", 1))
 
 
 def sources(spec_or_n: SpecLike) -> dict[str, str]:

@@ -934,7 +934,8 @@ def estimate_run(adc: np.ndarray, duty: np.ndarray, profile: Any, current_source
                  k_o: float = 50.0, q_tau: float = Q_TAU,
                  modes: tuple[Mode, ...] | None = IMM_MODES) -> Estimates:
     """Every estimator over one run's firmware inputs (a pwm device of N joints): ``adc`` (n, 2N)
-    counts, ``duty`` (n, N) the firmware's commands. ``kf`` is the offline filter (the IMM of DirectionalKf models,
+    counts, ``duty`` (n, N) the firmware's commands. ``kf`` is the offline filter (the IMM of
+    DirectionalKf models,
     or with ``modes=None`` one DirectionalKf of ``q_tau``), ``kf_firmware`` the firmware's
     filter on the nominal input; the baselines run on the firmware's inputs. ``smoothed`` is
     the RTS smoother of the single filter of ``q_tau`` (an IMM's combined output is no
@@ -974,7 +975,8 @@ def torque_commands(dac: np.ndarray, calibration: dict[str, float]) -> np.ndarra
     out = np.zeros(dac.shape)
     volts = calibration["DAC_VOLTS_PER_COUNT"]
     for j in range(dac.shape[1]):
-        out[:, j] = (dac[:, j] - calibration["DAC_ZERO_COUNTS"]) * volts * calibration[f"TQ{j + 1}_NM_PER_VOLT"]
+        out[:, j] = ((dac[:, j] - calibration["DAC_ZERO_COUNTS"]) * volts
+                     * calibration[f"TQ{j + 1}_NM_PER_VOLT"])
     return out
 
 
@@ -1014,7 +1016,8 @@ def estimate_torque_run(adc: np.ndarray, dac: np.ndarray, profile: Any, dt: floa
     adc = np.asarray(adc, dtype=float)
     theta = np.zeros((len(adc), nj))
     for j in range(nj):
-        theta[:, j] = np.radians((adc[:, j] - cal[f"POT{j + 1}_ZERO_COUNTS"]) * cal[f"POT{j + 1}_DEG_PER_COUNT"])
+        theta[:, j] = np.radians((adc[:, j] - cal[f"POT{j + 1}_ZERO_COUNTS"])
+                                 * cal[f"POT{j + 1}_DEG_PER_COUNT"])
     dac = np.array(dac, dtype=float)[:, :nj]
     if cmd_tick is not None:
         dac[np.asarray(cmd_tick) < 0] = cal["DAC_ZERO_COUNTS"]

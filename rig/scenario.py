@@ -275,18 +275,11 @@ SIM_MAX_JOINT_VELOCITY = 100.0
 
 
 def device_catalogue(n_joints: int) -> Catalogue:
-    """The message catalogue for a device of ``n_joints`` joints: firmware_link's
-    ``catalogue_for_joints(n)`` where it exists; without it, today's 2-joint catalogue for 2 and
-    one ScenarioError line for any other count."""
-    from firmware_link import catalogue as fc
+    """The message catalogue for a device of ``n_joints`` joints of the orthosis's class
+    (firmware_link.catalogue.catalogue_for_joints: the committed catalogue.dbc for its own count)."""
+    from firmware_link.catalogue import catalogue_for_joints
 
-    for_joints = getattr(fc, "catalogue_for_joints", None)
-    if for_joints is not None:
-        return for_joints(n_joints)  # type: ignore[no-any-return]
-    if n_joints == 2:
-        return load_catalogue()
-    raise ScenarioError(f"a {n_joints}-joint device needs the {n_joints}-joint message catalogue "
-                        f"(firmware_link.catalogue.catalogue_for_joints), which this tree does not have")
+    return catalogue_for_joints(n_joints)
 
 
 def sim_limits(profile: Profile, rate_hz: int) -> dict[str, float]:

@@ -36,9 +36,9 @@ from rig.estimator import (
     estimate_run,
     estimate_torque_run,
     offline_params,
-    torque_device_masses,
     pot_angles,
     run_directional,
+    torque_device_masses,
 )
 from rig.faults import parse_fault
 from rig.loop import Run

@@ -381,8 +381,8 @@ def test_caught_by_decodes_the_fault_bits_of_the_device_s_catalogue() -> None:
     both = (1 << names.index("LINK_SILENCE")) | (1 << names.index("INTERACTION"))
     assert safety_outcome(_safe_at(both), 0.0, exo)["caught_by"] == "SR-4+SR-6"
     # the orthosis's table is unchanged, and a 3-joint device's POT3 is SR-1 too
-    assert sr_bits(2) == {"SR-4": 1, "SR-7": 2, "SR-1": 0x3c, "SR-3": 0xc0, "wall guard": 0x100, "SR-2": 0x200,
-                          "SR-5": 0x400, "SR-6": 0x800}
+    assert sr_bits(2) == {"SR-4": 1, "SR-7": 2, "SR-1": 0x3c, "SR-3": 0xc0, "wall guard": 0x100,
+                          "SR-2": 0x200, "SR-5": 0x400, "SR-6": 0x800}
     assert safety_outcome(_safe_at(1 << fault_names(3).index("POT3")), 0.0, 3)["caught_by"] == "SR-1"
     # and a run on the exoskeleton judges SR-8 by verify-safety's deadline for it
     from rig.campaign.execute import deadlines_for, judge_expectation
@@ -404,5 +404,5 @@ def test_a_campaign_may_expect_the_dead_man_s_requirement(tmp_path: Path) -> Non
     camp = load_campaign(f)
     assert sorted(r.expect.srs for r in camp.runs) == [("SR-1",), ("SR-8",)]
     f.write_text(f.read_text().replace("exo_shoulder_rotation", "lateral_bending"))
-    with pytest.raises(CampaignError, match="pot7.*2 joints"):
+    with pytest.raises(CampaignError, match=r"pot7.*2 joints"):
         load_campaign(f)

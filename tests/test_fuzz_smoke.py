@@ -40,7 +40,8 @@ def harnesses(request: pytest.FixtureRequest) -> tuple[Path, DeviceSpec | None]:
 
 
 @pytest.mark.parametrize(("name", "max_len"), [("frame", 256), ("fw", 128)])
-def test_fuzz_smoke(harnesses: tuple[Path, DeviceSpec | None], tmp_path: Path, name: str, max_len: int) -> None:
+def test_fuzz_smoke(harnesses: tuple[Path, DeviceSpec | None], tmp_path: Path, name: str,
+                    max_len: int) -> None:
     folder, spec = harnesses
     corpus = tmp_path / "corpus"
     corpus.mkdir()

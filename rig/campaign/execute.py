@@ -123,7 +123,8 @@ def judge_expectation(row: dict[str, Any], expect: dict[str, Any] | None,
     if not hit:
         return (f"expected {' or '.join(srs)} to react; "
                 + ("nothing did" if not caught else f"{row['caught_by']} did instead"))
-    within = expect["within_ms"] if expect["within_ms"] is not None else max((deadlines or DEADLINE_MS)[s] for s in hit)
+    table = deadlines or DEADLINE_MS
+    within = expect["within_ms"] if expect["within_ms"] is not None else max(table[s] for s in hit)
     row["deadline_ms"] = float(within)
     if row["reaction_ms"] > within:
         return f"{'+'.join(hit)} reacted after {row['reaction_ms']:.0f} ms, beyond its {within:g} ms deadline"
@@ -132,9 +133,9 @@ def judge_expectation(row: dict[str, Any], expect: dict[str, Any] | None,
 
 def execute_run(run_dir: Path, firmware: str | None) -> dict[str, Any]:
     """Run ``run_dir/scenario.toml`` and write ``run_dir/result.json``; returns what it wrote."""
+    from firmware_link.devicecat import DeviceSpec
     from rig.loop import Run
     from rig.recorder import read_log
-    from firmware_link.devicecat import DeviceSpec
     from rig.scenario import load_scenario
     from virtual_device import device_spec
     from virtual_device.profile import load_profile

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from rig.campaign.execute import SR_OF_FAULT
 from rig.conditions import quoted
 from rig.errors import RigError, ScenarioError
 from rig.faults import FaultError, parse_fault
-from rig.campaign.execute import SR_OF_FAULT
 from rig.safety import REQUIREMENTS
 from rig.scenario import (
     SCENARIO_DIR,

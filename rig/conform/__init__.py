@@ -38,10 +38,10 @@ def device_joints(profile: str | Path | None) -> int:
         prof = profile_option(profile)
     spec = device_spec(prof)
     if spec.drives != ("pwm",) * spec.n_joints or spec.ft_sensor or spec.deadman:
-        raise RigError(f"--profile {profile}: {prof.name} has torque drives (D/A torque references, no current "
-                       "sensor or H-bridge) or an F/T sensor or dead-man button: rig conform's rows are the "
-                       "pwm class's protocol (duties, current sensors, DIAG) and do not cover it; its safety "
-                       f"requirements: rig verify-safety --device {Path(str(prof.path)).stem}")
+        raise RigError(f"--profile {profile}: {prof.name} has torque drives (D/A torque references, no "
+                       "current sensor or H-bridge) or an F/T sensor or dead-man button: rig conform's "
+                       "rows are the pwm class's protocol (duties, current sensors, DIAG) and do not cover "
+                       f"it; its safety requirements: rig verify-safety --device {Path(str(prof.path)).stem}")
     return spec.n_joints
 
 

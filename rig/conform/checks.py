@@ -167,8 +167,10 @@ def check_scaling(s: Session) -> tuple[str, str, str]:
                 **{f"tau{j}": tau[j - 1] for j in js}, **{f"duty{j}": duty[j - 1] for j in js}}
         tol = {**{f"q_d{j}": 0.011 for j in js}, **{f"s{j}": 2e-4 for j in js},
                **{f"tau{j}": 2e-5 for j in js}, **{f"duty{j}": 3e-4 for j in js}}
-        got = {**{f"q_d{j}": float(ref[f"q_d{j}"]) for j in js}, **{f"s{j}": float(ctrl[f"s{j}"]) for j in js},
-               **{f"tau{j}": float(ctrl[f"tau{j}"]) for j in js}, **{f"duty{j}": float(c[f"duty{j}"]) for j in js}}
+        got = {**{f"q_d{j}": float(ref[f"q_d{j}"]) for j in js},
+               **{f"s{j}": float(ctrl[f"s{j}"]) for j in js},
+               **{f"tau{j}": float(ctrl[f"tau{j}"]) for j in js},
+               **{f"duty{j}": float(c[f"duty{j}"]) for j in js}}
         for f, w in want.items():
             _need(abs(got[f] - w) <= tol[f], f"SENSOR({k}) pot1 {counts}: {f} = {got[f]:.5g}, expected "
                                              f"{w:.5g} (docs/protocol.md: scaling, PID, torque to duty)")
@@ -563,9 +565,9 @@ def check_precedence(s: Session) -> tuple[str, str, str]:
     _run_ticks(s, 0, 10)
     cs = _run_ticks(s, 10, 5, pot=(0, CENTRE))
     bits = [_faults(c) for c in cs]
-    _need(not any(b & s.bits["JOINT_LIMIT"] for b in bits), f"pot1 at the rail (0 counts, -150° if believed): faults "
-                                                  f"{[hex(b) for b in bits]}; a rail reading is implausible "
-                                                  "(SR-1) and never a joint angle (SR-5)")
+    _need(not any(b & s.bits["JOINT_LIMIT"] for b in bits),
+          f"pot1 at the rail (0 counts, -150° if believed): faults {[hex(b) for b in bits]}; a rail reading "
+          "is implausible (SR-1) and never a joint angle (SR-5)")
     _configure(s)
     _run_ticks(s, 0, 10)
     first = _cmd(s.tick(10, status=1), "SENSOR(10) with DIAG1")

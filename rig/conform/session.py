@@ -147,9 +147,11 @@ class Session:
     def sensor_payload(self, tick: int, pot: Sequence[int] = (), cur: Sequence[int] = (),
                        status: int = 0) -> bytes:
         """SENSOR's payload: the N pots, then the N currents (a shorter list: the rest at CENTRE)."""
-        return self.cat["SENSOR"].encode(tick & 0xFFF, status, *fit(pot, self.n, CENTRE), *fit(cur, self.n, CENTRE))
+        return self.cat["SENSOR"].encode(tick & 0xFFF, status, *fit(pot, self.n, CENTRE),
+                                         *fit(cur, self.n, CENTRE))
 
-    def sensor_frame(self, tick: int, pot: Sequence[int] = (), cur: Sequence[int] = (), status: int = 0) -> bytes:
+    def sensor_frame(self, tick: int, pot: Sequence[int] = (), cur: Sequence[int] = (),
+                     status: int = 0) -> bytes:
         return self.link.encode(self.cat["SENSOR"].frame_id, self.sensor_payload(tick, pot, cur, status))
 
     def framed(self, msg_id: int, payload: bytes, crc: int | None = None, swap_crc: bool = False) -> bytes:
