@@ -352,9 +352,9 @@ def build_device(spec: object, variant: str = "host") -> Path:
     res = subprocess.run(["make", "-C", str(FIRMWARE_DIR), *spec.make_args(),  # type: ignore[attr-defined]
                           f"VARIANT={variant}", "-s", "-j2"], capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
-    if spec.plain:  # type: ignore[attr-defined]
-        return FIRMWARE_DIR / "build" / (variant if spec.n_joints == 2 else f"{variant}-nj{spec.n_joints}")  # type: ignore[attr-defined]
-    return FIRMWARE_DIR / "build" / f"{variant}-{spec.tag}"  # type: ignore[attr-defined]
+    from rig.processes import build_dir
+
+    return FIRMWARE_DIR / "build" / build_dir(variant, spec).name  # the default profile's: build/<variant>
 
 
 class DeviceCore:
