@@ -308,7 +308,7 @@ def cmd_conform(args: argparse.Namespace) -> int:
     from rig.conform import conform, format_rows
 
     report = conform(args.firmware, args.link, only=args.only,
-                     closed_loop=Path(args.closed_loop) if args.closed_loop else None)
+                     closed_loop=Path(args.closed_loop) if args.closed_loop else None, profile=args.profile)
     print(json.dumps(report, indent=2) if args.json else format_rows(report))
     return 0 if report["passed"] else 1
 
@@ -343,10 +343,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(f"{out['log']}: {out['ticks']} ticks; estimates written beside it (.estimates.npz)")
+        from rig.report import joints_header
+
         for name, per_joint in out["estimators"].items():
-            j1, j2 = per_joint
-            print(f"  {name:<10} RMSE q1 / q2 {j1['rmse_nm'] * 1e3:7.2f} / {j2['rmse_nm'] * 1e3:7.2f} mN.m, "
-                  f"max error {j1['max_err_nm'] * 1e3:.1f} mN.m")
+            rmse = " / ".join(f"{j['rmse_nm'] * 1e3:7.2f}" for j in per_joint)
+            worst = " / ".join(f"{j['max_err_nm'] * 1e3:.1f}" for j in per_joint)
+            print(f"  {name:<10} RMSE {joints_header(len(per_joint))} {rmse} mN.m, max error {worst} mN.m")
     return 0
 
 
@@ -523,6 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pty (default), or serial:///dev/ttyACM0?baud=921600 for a board")
     cf.add_argument("--only", action="append", default=None, metavar="ID",
                     help="only this requirement (repeatable), e.g. SR-4")
+    cf.add_argument("--profile", default=None, metavar="NAME|PATH",
+                    help="the device (a profile name or file; default the orthosis): its joint count picks "
+                         "the catalogue and the firmware build; the orthosis's hardware class only")
     cf.add_argument("--closed-loop", default=None, metavar="DIR",
                     help="also run verify-safety's closed-loop scenarios (about 10 s), logs in DIR")
     cf.add_argument("--json", action="store_true")

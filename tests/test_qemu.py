@@ -404,17 +404,6 @@ def test_the_run_header_names_the_link_that_is_opened() -> None:
     assert _link_shown("native", "dgram") == "dgram"  # refused by the run itself, with its reason
 
 
-def test_the_bench_says_why_the_exoskeleton_is_not_timed_on_the_arm_binary() -> None:
-    """The ARM build is the 2-joint orthosis's: `rig bench --firmware qemu` must not stop at the
-    7-joint exoskeleton's measurement; it says why that one is not made (no QEMU needed to know)."""
-    from rig.bench import exo_refusal
-
-    for target in ("qemu", "qemu-uart", "some/app.elf"):
-        why = exo_refusal(target)
-        assert why is not None and "2-joint" in why and "7-joint" in why, (target, why)
-    assert exo_refusal(None) is None and exo_refusal("inproc") is None
-
-
 @needs_qemu
 def test_rig_bench_runs_on_the_arm_binary(elf: Path) -> None:
     """`rig bench --firmware qemu`, the issue's measurement, runs through and names its firmware."""
@@ -422,7 +411,33 @@ def test_rig_bench_runs_on_the_arm_binary(elf: Path) -> None:
 
     r = run_bench(seconds=0.3, firmware="qemu", realtime_seconds=0, rss_minutes=0, doc=None)
     assert r["firmware"] == "qemu" and r["real_time_factor"] > 0
-    assert "exo_real_time_factor" not in r and "7-joint" in r["exo_skipped"]
-    assert r["exo_inproc_real_time_factor"] > 0  # the in-process tier still times the exoskeleton
+    # the exoskeleton runs on its own 7-joint ARM build, and in process
+    assert r["exo_real_time_factor"] > 0 and r["exo_inproc_real_time_factor"] > 0
     out = format_bench(r)
-    assert "firmware qemu" in out.splitlines()[1] and "exoskeleton: not timed on qemu" in out
+    assert "firmware qemu" in out.splitlines()[1] and "exoskeleton (exo_shoulder_rotation)" in out
+    assert "on qemu" in out
+
+
+@needs_qemu
+@pytest.mark.parametrize("name", ["exo_shoulder_rotation", "one_joint_swing"])
+def test_a_device_of_another_joint_count_runs_on_its_own_arm_build(tmp_path: Path, name: str) -> None:
+    """The ARM build takes the device as the host build does (make qemu NJ=.. DRIVES=.. FT=1
+    DEADMAN=1 into build/qemu-<tag>): the exoskeleton (7 torque joints, the F/T sensor, the
+    dead-man) and the one-joint example run under QEMU with the native binary's commands."""
+    from firmware_link.catalogue import catalogue_for
+    from firmware_link.devicecat import DeviceSpec
+    from rig.scenario import SCENARIO_DIR
+    from virtual_device import device_spec, load_profile
+
+    sc = scenario(str(SCENARIO_DIR / f"{name}.toml"), 0.5)
+    spec = DeviceSpec(*device_spec(load_profile(sc.profile)))
+    launcher = resolve_firmware("qemu", spec)
+    assert launcher.parent == FIRMWARE_DIR / "build" / f"qemu-{spec.tag}"
+    res = {fw: Run(sc, tmp_path / fw, firmware=fw).execute() for fw in ("native", "qemu")}
+    assert res["qemu"].error is None and res["qemu"].passed, res["qemu"].failures
+    assert res["qemu"].ticks == 500
+    d = targets.compare_logs(res["native"].log, res["qemu"].log)
+    out = "dac" if "torque" in spec.drives else "duty"
+    lsb = 0.0 if out == "dac" else catalogue_for(spec)["COMMAND"].scale("duty1", 1) + 1e-12  # D/A: integers
+    assert d[f"{out}_max_abs_diff"] <= lsb
+    assert d["state_ticks_differing"] == d["faults_ticks_differing"] == d["enable_ticks_differing"] == 0
