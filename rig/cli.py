@@ -21,7 +21,7 @@ from rig.scenario import (
     list_scenarios,
     load_scenario,
 )
-from virtual_device import ProfileError, load_profile
+from virtual_device import ProfileError, device_spec, load_profile
 
 log = logging.getLogger("rig")
 
@@ -59,8 +59,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                              profile=args.profile)
         check_link_url(args.link)
         out = Path(args.out) if args.out else Path("runs") / sc.name
-        n_joints = len(load_profile(sc.profile).joints)
-        faults = [check_fault(f"--fault {i + 1}", f, rate=sc.tick_rate_hz, n_joints=n_joints)
+        prof = load_profile(sc.profile)
+        faults = [check_fault(f"--fault {i + 1}", f, rate=sc.tick_rate_hz, n_joints=len(prof.joints),
+                              device=device_spec(prof))
                   for i, f in enumerate(args.fault)]
         with own_out_dir(out):
             return _run(args, sc, out, faults)

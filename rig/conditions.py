@@ -34,6 +34,7 @@ _TABLE: list[tuple[str, str, float, str, str | int | None]] = [
     ("q", "q", _DEG, "deg", "joint"), ("dq", "dq", _DEG, "deg/s", "joint"), ("e", "e", _DEG, "deg", "joint"),
     ("tau_ext", "tau_ext", 1.0, "N.m", "joint"), ("tau_motor", "tau_motor", 1.0, "N.m", "joint"),
     ("current", "current", 1.0, "A", "joint"), ("duty", "duty", 1.0, "", "joint"),
+    ("dac", "dac", 1.0, "", "joint"),
     ("f_hat", "f_hat", 1.0, "N.m", "joint"),
     ("w", "w", 1.0, "", None),
     ("fw_state", "fw_state", 1.0, "state", None),
@@ -182,7 +183,15 @@ def signal_array(ticks: np.ndarray, name: str) -> np.ndarray:
     has (ConditionError, one line, for q3 on a 2-joint record)."""
     from rig.recorder import ticks_joints
 
-    field, col, scale, _ = signal_spec(name, ticks_joints(ticks))
+    n = ticks_joints(ticks)
+    field, col, scale, _ = signal_spec(name, n)
+    have = ticks.dtype.names or ()
+    for need in ("q", "q_ref") if field == "e" else (field,):
+        if need not in have:
+            own = ("a torque-class device's: its drives take the D/A counts " + joint_range("dac", n)
+                   if "dac" in have else "a pwm-class device's: its H-bridges take " + joint_range("duty", n))
+            raise ConditionError(f"signal {quoted(name)} is not in this run's log: its record has no "
+                                 f"{need!r} field ({own})")
     if field == "e":
         arr = ticks["q"][:, col] - ticks["q_ref"][:, col]
     else:
@@ -246,6 +255,40 @@ def parse_duration(text: str, what: str = "time", finite: bool = True) -> float:
     if finite and not math.isfinite(v):
         raise ConditionError(f"{what} {quoted(text)}: expected a finite time like 5s, 250ms or 1.5")
     return v * 1e-3 if m.group(2) == "ms" else v
+
+
+#: what a torque-class device (the exoskeleton: drives in torque mode behind a D/A card, pots and an
+#: F/T sensor on a bipolar A/D, docs/exoskeleton.md) does not have: its record keeps these columns
+#: at 0 (``adc``'s slots after the pots hold the F/T counts and the dead-man bit, not currents)
+TORQUE_ABSENT = {
+    "current": "no current sensor (its drives close their own current loops): the log holds 0",
+    "adc_cur": "no current sensor: the A/D's channels after the pots carry the F/T sensor and the "
+               "dead-man bit (result.ticks['adc'])",
+    "diag": "no H-bridge, so no DIAG pins: the log holds 0",
+    "tau_friction": "no joint friction in its plant (the chain's losses are its transmission "
+                    "efficiency): the log holds 0",
+    "est_tau": "no Kalman estimate of the interaction torque (the rig runs it for the pwm class only): "
+               "the log holds 0",
+    "est_sigma": "no Kalman estimate of the interaction torque (the rig runs it for the pwm class only): "
+                 "the log holds 0",
+}
+
+
+def device_absent(signal: str, torque: bool) -> str | None:
+    """Why a device of the torque class (``torque``) or of the pwm class has no ``signal`` (one
+    line), or None when it has it: the record of a torque-class device has ``dac`` in place of
+    ``duty``, and keeps the TORQUE_ABSENT columns at 0."""
+    row = _row(signal)
+    if row is None:
+        return None
+    if torque and row[0] in TORQUE_ABSENT:
+        return (f"{signal} is no signal of a torque-class device: it has {TORQUE_ABSENT[row[0]]}, and a "
+                "check on it would pass without looking")
+    if torque and row[0] == "duty":
+        return f"{signal} is no signal of a torque-class device: its drives take the D/A counts dac{{j}}"
+    if not torque and row[0] == "dac":
+        return f"{signal} is no signal of a pwm-class device: its H-bridges take the duty duty{{j}}"
+    return None
 
 
 def unreported(controller: str, signal: str) -> str | None:

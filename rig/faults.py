@@ -146,6 +146,28 @@ def torque_refusal(f: Fault, n_joints: int) -> str | None:
             f"joint1..joint{n_joints}:locked, deadman, link, firmware")
 
 
+def device_refusal(f: Fault, n_joints: int, torque: bool, deadman: bool) -> str | None:
+    """Why fault ``f`` does not fit a device of ``n_joints`` joints (``torque``: of the torque class;
+    ``deadman``: with a dead-man button), one line, or None when it fits. The scenario's loader
+    (rig/scenario.py check_fault, from the profile) and :meth:`FaultSet.bind` (from the device
+    built) both ask it, so that a fault the device cannot take is refused before the run."""
+    why = check_target(f.target, n_joints)
+    if why is None and torque:
+        why = torque_refusal(f, n_joints)
+    if why is None and f.layer == "deadman" and not deadman:
+        why = "deadman: this device has no dead-man button (a profile's [deadman])"
+    when = f.schedule.when
+    if why is None and when is not None and when.signal not in when_signals(n_joints):
+        why = (f"when `{when.text}` names {when.signal!r}, which this device's loop does not supply; a "
+               f"condition may name {_when_list(n_joints)}")
+    if why is None and when is not None and torque and when.signal.startswith("current"):
+        why = (f"when `{when.text}` names {when.signal!r}: a torque-class device has no current sensor "
+               f"(its {when.signal} is 0 at every tick); a condition may name "
+               + ", ".join([joint_range(s, n_joints) for s in WHEN_JOINT_STEMS if s != "current"]
+                           + list(WHEN_DEVICE_SIGNALS)))
+    return why
+
+
 #: the targets of the default device (listing order); a device of another joint count: targets(n)
 TARGETS = targets()
 #: the ``when`` signals of the default device; another device: when_signals(n)
@@ -339,14 +361,7 @@ class FaultSet:
         torque = not hasattr(device, "joints")  # a torque-class device (virtual_device.TorqueDevice)
         n = device.n if torque else len(device.joints)
         for i, f in enumerate(self.faults):
-            why = check_target(f.target, n)
-            if why is None and torque:
-                why = torque_refusal(f, n)
-            if why is None and f.layer == "deadman" and getattr(device, "deadman", None) is None:
-                why = "deadman: this device has no dead-man button (a profile's [deadman])"
-            if why is None and f.schedule.when is not None and f.schedule.when.signal not in when_signals(n):
-                why = (f"when `{f.schedule.when.text}` names {f.schedule.when.signal!r}, which this device's "
-                       f"loop does not supply; a condition may name {_when_list(n)}")
+            why = device_refusal(f, n, torque, getattr(device, "deadman", None) is not None)
             if why is not None:
                 raise FaultError(f"fault {i} `{f.spec}`: {why}")
         self.device, self.plant, self.proc = device, plant, proc

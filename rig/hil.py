@@ -33,6 +33,7 @@ from rig.conditions import (
     STATES,
     Condition,
     ConditionError,
+    device_absent,
     parse_condition,
     parse_duration,
     signal_unit,
@@ -140,6 +141,8 @@ class HilResult:
         its column holds the default, and an assertion on it would pass without looking."""
         __tracebackhide__ = True
         why = unreported(str(self.data.meta.get("controller", "")), base)
+        if why is None:  # a torque-class device's record has dac in place of duty
+            why = device_absent(base, "dac" in (self.ticks.dtype.names or ()))
         if why is not None:
             raise HilUsageError(f"{why} (docs/hil-api.md)")
 
@@ -151,6 +154,7 @@ class HilResult:
     def _cond(self, text: str, where: str) -> Condition:
         __tracebackhide__ = True
         cond = _condition(text, where, self.n_joints)
+        _signal_array(self.ticks[:0], cond.signal)  # one the record does not hold (duty, torque class)
         self._check_reported(cond.signal)
         return cond
 
@@ -312,6 +316,7 @@ class HilResult:
         __tracebackhide__ = True
         _, base = _split_abs(signal)
         _signal_array(self.ticks[:0], base)  # names the unknown signal
+        self._check_reported(base)
         if not isinstance(limit, str) and (isinstance(limit, bool)
                                            or not isinstance(limit, int | float | np.floating)):
             word = "below" if kind == "max" else "above"

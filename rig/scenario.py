@@ -32,14 +32,14 @@ from typing import Any
 
 from firmware_link.catalogue import Catalogue, load_catalogue
 from firmware_link.errors import LinkUrlError
-from rig.conditions import ConditionError, parse_condition, unreported
+from rig.conditions import ConditionError, device_absent, parse_condition, unreported
 from rig.criteria import Criterion, CriterionError, parse_criterion, signals_named
 from rig.errors import RigError, ScenarioError
-from rig.faults import GRAMMAR, Fault, FaultError, parse_fault
+from rig.faults import GRAMMAR, Fault, FaultError, device_refusal, parse_fault
 from rig.presets import CONTROLLERS, PRESETS, preset_params
 from sim.fixtures import POSTURES, PROFILES
 from sim.urdf import device_joints, mass_and_reach
-from virtual_device import Profile, ProfileError, device_spec, load_profile
+from virtual_device import DeviceSpecData, Profile, ProfileError, device_spec, load_profile
 from virtual_device.profile import PROFILE_DIR, check_joints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -588,12 +588,23 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
 
     fixtures: list[FixtureConfig] = []
     lims = sim_limits(prof, rate)
+    try:  # what hardware the device has: the faults and fixtures it can take
+        spec_of_device = device_spec(prof)
+    except ProfileError as err:
+        raise ScenarioError(f"{p}: scenario.profile: {err}") from None
     raw_fx = data.get("fixtures", [])
     if not isinstance(raw_fx, list):
         raise ScenarioError(f"{p}: fixtures: expected an array of tables [[fixtures]]")
     for i, fx in enumerate(raw_fx):
         r = _Reader(p, f"fixtures[{i}]", fx)
         kind = r.string("type", _REQUIRED, tuple(FIXTURE_TYPES))
+        if "torque" in spec_of_device.drives and prof.urdf is None:
+            # sim/fixtures.py builds these at the orthosis's head (its phantom, its neck); the
+            # exoskeleton's plant has neither, and the run would fail building them
+            raise ScenarioError(f"{p}: fixtures[{i}]: a {kind} is the cervical orthosis's fixture (its head "
+                                f"phantom, a patient at its head); device {prof.name} "
+                                f"({spec_of_device.n_joints} torque-class joints) has no head: a scenario on "
+                                "it takes no [[fixtures]]")
         params: dict[str, Any] = {}
         for key in FIXTURE_TYPES[kind]:
             if key == "profile":
@@ -632,7 +643,8 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
         when_text = r.get("when", None, lambda v: isinstance(v, str), "a condition, e.g. '|q1| > 10deg'")
         optional = r.boolean("optional", False)
         r.done()
-        faults.append(check_fault(f"{p}: faults[{i}]", spec, when_text, optional, rate, n_joints))
+        faults.append(check_fault(f"{p}: faults[{i}]", spec, when_text, optional, rate, n_joints,
+                                  spec_of_device))
 
     criteria: list[Criterion] = []
     raw_crit = data.get("criteria", [])
@@ -655,6 +667,9 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
               for i, f in enumerate(faults) if f.schedule.when is not None]
     for where, sig in named:
         why = unreported(cname, sig)
+        absent = device_absent(sig, "torque" in spec_of_device.drives)
+        if absent is not None:
+            raise ScenarioError(f"{p}: {where}: {absent}; device {prof.name} has no such signal")
         if why is not None:
             raise ScenarioError(f"{p}: {where}: {why}; run it with ASMC or FSMC, or check another signal")
 
@@ -741,12 +756,15 @@ MAX_FAULT_SPEC = 200
 
 
 def check_fault(where: str, spec: str, when_text: str | None = None, optional: bool = False,
-                rate: int | None = None, n_joints: int | None = None) -> Fault:
+                rate: int | None = None, n_joints: int | None = None,
+                device: DeviceSpecData | None = None) -> Fault:
     """A fault from the file (``where`` = "FILE: faults[i]") or from ``--fault``: the same
     grammar, the same ranges, finite times; at ``rate`` Hz, an intermittent fault's on- and
     off-times at least one tick (a shorter one is a pattern of float rounding, not a schedule);
     its targets and ``when`` signals those of a device of ``n_joints`` joints (None: the default
-    profile's)."""
+    profile's); with ``device`` (virtual_device.device_spec of the run's profile), one its hardware
+    has (no current sensor or H-bridge on a torque-class device, no dead-man fault without a
+    dead-man button), so that the run is refused before it starts, not when it binds its faults."""
     if len(spec) > MAX_FAULT_SPEC:
         raise ScenarioError(f"{where}: a fault spec of {len(spec)} characters; at most {MAX_FAULT_SPEC} "
                             f"({GRAMMAR})")
@@ -755,6 +773,10 @@ def check_fault(where: str, spec: str, when_text: str | None = None, optional: b
         fault = parse_fault(spec, when, optional, n_joints)
     except (FaultError, ConditionError) as err:
         raise ScenarioError(f"{where}: {err}") from None
+    if device is not None:
+        why = device_refusal(fault, device.n_joints, "torque" in device.drives, device.deadman)
+        if why is not None:
+            raise ScenarioError(f"{where}: fault {spec!r}: {why}")
     sch = fault.schedule
     for name, v in (("start", sch.start), ("stop", sch.stop), ("on", sch.on), ("off", sch.off),
                     ("value", fault.value)):

@@ -299,3 +299,116 @@ def test_figures_do_not_draw_a_signal_the_controller_does_not_report(r: HilResul
     assert any(lb.startswith("tau_ext1") for lb in labels)
     notes = " ".join(t.get_text() for ax in fig.get_axes() for t in ax.texts)
     assert "f_hat is not reported in this run" in notes and "w is not reported in this run" in notes
+
+
+# -- the run's own device: what it does not have is refused before the run --------------------
+PWM_ONLY = "is a fault of the pwm class's hardware"
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"faults": ["cur1:open@0.1s"]}, f"hil.run(faults[0]): fault 'cur1:open@0.1s': cur1:open {PWM_ONLY}"),
+    ({"faults": ["pot1:open@0.1s", "bridge2:fault@0.1s"]}, f"hil.run(faults[1]): fault 'bridge2:fault@0.1s': "
+                                                           f"bridge2:fault {PWM_ONLY}"),
+    ({"faults": ["supply:sag=3@0.1s"]}, f"supply:sag {PWM_ONLY}"),
+    ({"faults": ["motor3:torque_loss=0.5@0.1s"]}, f"motor3:torque_loss {PWM_ONLY}"),
+    ({"faults": ["joint1:friction=0.5@0.1s"]}, f"joint1:friction {PWM_ONLY}"),
+    ({"faults": ["cur1:stuck@0.1s"]}, f"cur1:stuck {PWM_ONLY}"),
+    ({"faults": [Hil.fault("pot1:open", when="|current1| > 0.1A")]},
+     "hil.run(faults[0]): fault 'pot1:open': when `|current1| > 0.1A` names 'current1'"),
+    ({"patient": Hil.patient(stiffness=50.0)}, "hil.run(patient=…): a patient_push"),
+    ({"patient": Hil.patient_force("step", 5.0)}, "hil.run(patient=…): a patient_force"),
+    ({"phantom": Hil.phantom(stiffness=500.0)}, "hil.run(phantom=…): a spring_phantom"),
+])
+def test_the_exoskeleton_refuses_what_it_does_not_have_before_the_run(
+        tmp_path: Path, kwargs: dict[str, object], message: str) -> None:
+    # a torque-class device (pots on a bipolar A/D, drives in torque mode): no current sensor, H-bridge,
+    # DC motor, supply or gearbox friction to fault, no head for the orthosis's phantom and patient
+    with pytest.raises(HilUsageError) as err:
+        Hil(tmp_path).run("exo_shoulder_rotation", duration=0.1, **kwargs)  # type: ignore[arg-type]
+    assert message in str(err.value), str(err.value)
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "run1").exists()  # refused before anything started
+
+
+def test_the_orthosis_refuses_a_dead_man_fault_before_the_run(tmp_path: Path) -> None:
+    with pytest.raises(HilUsageError, match=r"hil.run\(faults\[0\]\): fault 'deadman:release@0.1s': deadman: "
+                                            r"this device has no dead-man button"):
+        Hil(tmp_path).run("lateral_bending", duration=0.1, faults=["deadman:release@0.1s"])
+    assert not (tmp_path / "run1").exists()
+
+
+def test_a_scenario_file_is_checked_against_its_device(tmp_path: Path) -> None:
+    # rig check and rig run read the same rules: a pwm-only fault on the exoskeleton fails on loading
+    from rig.errors import ScenarioError
+    from rig.scenario import check_fault, load_scenario
+
+    text = (ROOT / "scenarios" / "exo_shoulder_rotation.toml").read_text()
+    bad = tmp_path / "exo_cur.toml"
+    bad.write_text(text + '\n[[faults]]\nspec = "cur3:open@1s"\n')
+    with pytest.raises(ScenarioError, match=rf"faults\[0\]: fault 'cur3:open@1s': cur3:open {PWM_ONLY}"):
+        load_scenario(bad)
+    from virtual_device import device_spec, load_profile
+
+    exo = device_spec(load_profile("upper_limb_exoskeleton"))
+    with pytest.raises(ScenarioError, match=rf"--fault 1: fault 'supply:sag=2': supply:sag {PWM_ONLY}"):
+        check_fault("--fault 1", "supply:sag=2", n_joints=7, device=exo)
+    assert check_fault("--fault 1", "pot3:open@1s", n_joints=7, device=exo).target == "pot3"
+
+
+@pytest.fixture(scope="module")
+def exo(tmp_path_factory: pytest.TempPathFactory) -> HilResult:
+    """0.3 s of the exoskeleton's shoulder rotation (the in-process firmware: no NJ=7 build)."""
+    return Hil(tmp_path_factory.mktemp("exo"), firmware="inproc", figures=False).run(
+        "exo_shoulder_rotation", duration=0.3)
+
+
+@pytest.mark.parametrize(("name", "why"), [
+    ("duty1", "record has no 'duty' field"),
+    ("|current3|", "no current sensor"),
+    ("adc_cur1", "no current sensor"),
+    ("diag", "no H-bridge"),
+    ("tau_friction2", "no joint friction"),
+    ("est_tau1", "no Kalman"),
+    ("est_sigma1", "no Kalman"),
+])
+def test_a_signal_the_exoskeleton_does_not_have_is_refused(exo: HilResult, name: str, why: str) -> None:
+    # its log keeps these columns at 0 (or fills adc's cur slots with the F/T counts): an assertion on
+    # them would pass without looking at anything
+    exo.checks.clear()
+    base = name.strip("|")
+    for call in (lambda: exo.signal(name), lambda: exo.assert_max(name, below=1.0),
+                 lambda: exo.assert_holds(f"{name} < 1"), lambda: exo.expect(f"{name} > 1")):
+        with pytest.raises(HilUsageError, match=re.escape(base)) as err:
+            call()
+        assert why in str(err.value) and "\n" not in str(err.value)
+    assert not exo.checks
+
+
+def test_the_exoskeletons_drive_signals_are_reachable(exo: HilResult) -> None:
+    dac = exo.signal("dac3")  # the D/A counts of its torque references, 0 .. 4095
+    assert dac.min() >= 0 and dac.max() <= 4095 and np.ptp(dac) > 0
+    assert exo.assert_max("|voltage3|", below="10.1V") <= 10.0  # the D/A's volts
+
+
+@pytest.mark.firmware
+def test_the_orthosis_has_no_dac_signal(r: HilResult) -> None:
+    with pytest.raises(HilUsageError, match=r"'dac1' is not in this run's log: its record has no 'dac' field "
+                                            r"\(a pwm-class device's: its H-bridges take duty1, duty2\)"):
+        r.signal("dac1")
+
+
+@pytest.mark.parametrize(("scenario", "criterion", "message"), [
+    ("exo_shoulder_rotation", 'max = "|current3|"', "current3 is no signal of a torque-class device"),
+    ("exo_shoulder_rotation", 'max = "duty1"', "duty1 is no signal of a torque-class device"),
+    ("lateral_bending", 'max = "dac1"', "dac1 is no signal of a pwm-class device"),
+])
+def test_a_criterion_on_a_signal_the_device_does_not_have_is_refused(tmp_path: Path, scenario: str,
+                                                                    criterion: str, message: str) -> None:
+    from rig.errors import ScenarioError
+    from rig.scenario import load_scenario
+
+    f = tmp_path / "s.toml"
+    f.write_text((ROOT / "scenarios" / f"{scenario}.toml").read_text()
+                 + f'\n[[criteria]]\nname = "x"\n{criterion}\nbelow = 1.0\n')
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        load_scenario(f)
