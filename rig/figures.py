@@ -97,7 +97,6 @@ def angles_figure(log: Log, title: str = "") -> Figure:
         ax.plot(t, np.degrees(tk["q_d"][:, j]), color="tab:orange", lw=1, label="q_d (firmware)")
         ax.plot(t, np.degrees(tk["q"][:, j]), color="tab:blue", lw=1.2, label="q (ground truth)")
         ax.set_ylabel(f"{labels[j]} (deg)")
-        _safe_spans(ax, t, tk["fw_state"])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     err = np.degrees(tk["q"] - tk["q_ref"])
@@ -122,7 +121,6 @@ def duty_figure(log: Log, title: str = "") -> Figure:
         axes[j].plot(t, tk["duty"][:, j], lw=0.8)
         axes[j].set_ylabel(f"duty {j + 1}" if n <= 2 else f"duty {j + 1}\n{labels[j]}")
         axes[j].grid(alpha=0.3)
-        _safe_spans(axes[j], t, tk["fw_state"])
     for ax in axes[-2 if n > 4 else -1:]:
         ax.set_xlabel("simulated time (s)")
     fig.suptitle(f"{title} — PWM duty applied")
@@ -139,7 +137,6 @@ def dac_figure(log: Log, title: str = "") -> Figure:
         axes[j].plot(t, tk["dac"][:, j].astype(float) - 2048.0, lw=0.8)
         axes[j].set_ylabel(f"dac {j + 1} - 2048\n{labels[j]}")
         axes[j].grid(alpha=0.3)
-        _safe_spans(axes[j], t, tk["fw_state"])
     for ax in axes[-2 if n > 4 else -1:]:
         ax.set_xlabel("simulated time (s)")
     fig.suptitle(f"{title} — D/A torque reference applied (counts from 0 V)")
@@ -158,7 +155,6 @@ def torques_figure(log: Log, title: str = "") -> Figure:
         axes[j].plot(t, tk["tau_ext"][:, j], lw=1.0, label="fixtures (J^T f)")
         axes[j].set_ylabel(f"{labels[j]} (N.m)")
         axes[j].grid(alpha=0.3)
-        _safe_spans(axes[j], t, tk["fw_state"])
     axes[0].legend(fontsize=7, loc="upper right")
     for ax in axes[-2 if n > 4 else -1:]:
         ax.set_xlabel("simulated time (s)")
@@ -274,7 +270,6 @@ def patient_figure(log: Log, title: str = "") -> Figure:
     w_ax.set_xlabel("simulated time (s)")
     for ax in axes:
         ax.grid(alpha=0.3)
-        _safe_spans(ax, t, tk["fw_state"])
     fig.suptitle(f"{title} — interaction torque and the firmware's weighting w")
     return fig
 
@@ -321,7 +316,8 @@ def write_figures(log: Log, out_dir: Path, title: str = "", faults: list[FaultSp
         drawn.append(("patient.png", patient_figure))
     if link:
         drawn.append(("link.png", link_figure))
-    return [_save(build(log, title), out_dir / name, faults, t_end) for name, build in drawn]
+    safe = (t, np.asarray(log.ticks["fw_state"]))
+    return [_save(build(log, title), out_dir / name, faults, t_end, safe) for name, build in drawn]
 
 
 def logged_fault_spans(specs: list[str]) -> list[FaultSpan]:
@@ -341,7 +337,13 @@ def logged_fault_spans(specs: list[str]) -> list[FaultSpan]:
     return out
 
 
-def _save(fig: Figure, path: Path, faults: list[FaultSpan] | None = None, t_end: float = 0.0) -> Path:
+def _save(fig: Figure, path: Path, faults: list[FaultSpan] | None = None, t_end: float = 0.0,
+          safe: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+    """Write a run figure; every axis gets the faults (``faults``) and, from ``safe`` = (t,
+    fw_state), the firmware's safe state shaded red."""
+    if safe is not None:
+        for ax in fig.get_axes():
+            _safe_spans(ax, *safe)
     if faults:
         axes = fig.get_axes()
         for n, ax in enumerate(axes):

@@ -235,16 +235,18 @@ def test_the_summary_puts_failures_first_and_links_each_test(tmp_path: Path) -> 
 @pytest.mark.firmware
 def test_every_run_figure_marks_the_fault(r: HilResult, monkeypatch: pytest.MonkeyPatch,
                                           tmp_path: Path) -> None:
+    from matplotlib.colors import to_rgb
     from matplotlib.figure import Figure
 
     import rig.figures as figures
 
+    assert r.metrics["safe_ticks"] > 0  # pot1 opens at 0.2 s: the firmware goes safe
     drawn: list[tuple[str, Figure]] = []
     save = figures._save
 
     def spy(fig: Figure, path: Path, faults: list[figures.FaultSpan] | None = None,
-            t_end: float = 0.0) -> Path:
-        out = save(fig, path, faults, t_end)
+            t_end: float = 0.0, safe: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+        out = save(fig, path, faults, t_end, safe)
         drawn.append((path.name, fig))
         return out
 
@@ -256,6 +258,8 @@ def test_every_run_figure_marks_the_fault(r: HilResult, monkeypatch: pytest.Monk
         for ax in fig.get_axes():
             onsets = [line.get_xdata()[0] for line in ax.get_lines() if len(set(line.get_xdata())) == 1]
             assert 0.2 in onsets, f"{name}: an axis without the fault's onset"
+            red = [pa for pa in ax.patches if pa.get_facecolor()[:3] == to_rgb("tab:red")]
+            assert red, f"{name}: an axis without the firmware's safe state (red)"
     # from the log alone (rig report, rig run --figures): the time-scheduled fault
     spans = figures.logged_fault_spans(["pot1:open@0.2s", "pot2:open"])
     assert spans == [("fault 0: pot1:open@0.2s", 0.2, None)]
