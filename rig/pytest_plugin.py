@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,13 @@ import pytest
 
 from rig.hil import Hil, HilAssertionError
 from rig.report import TestEntry, write_html
+
+#: pytest-benchmark warns once per process (the controller and each worker) that pytest-xdist
+#: disables it: nothing a HIL suite run with -n 2 can act on. Installed at the plugin's import,
+#: before pytest-benchmark's pytest_configure; a suite's own filterwarnings ("error") still
+#: comes first and needs the same ignore (the project's pyproject.toml has it)
+XDIST_BENCHMARK_WARNING = r"Benchmarks are automatically disabled because xdist plugin is active"
+warnings.filterwarnings("ignore", message=XDIST_BENCHMARK_WARNING)
 
 #: the file that marks a folder as one test's (cleared at the next session's start)
 MARKER = ".hil-test"

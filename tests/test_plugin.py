@@ -135,3 +135,15 @@ def test_bad_plugin_options_are_one_usage_error_not_a_traceback_per_test(
     out = res.stdout + res.stderr
     assert res.returncode == 4, out  # pytest's usage error: before any test runs
     assert message in out and "Traceback" not in out and "passed" not in out
+
+
+def test_a_users_parallel_suite_gets_no_benchmark_warning(tmp_path: Path) -> None:
+    # a user's own project (its own, empty, pytest.ini): pytest-benchmark would print that xdist
+    # disables it, once per process, above the suite's output
+    pytest.importorskip("xdist", reason="pytest-xdist is not installed")
+    (tmp_path / "pytest.ini").write_text("[pytest]\n")
+    (tmp_path / "test_quick.py").write_text("def test_quick():\n    assert True\n")
+    res = pytest_in(tmp_path, "test_quick.py", "-q", "-n", "2", "-c", str(tmp_path / "pytest.ini"))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "1 passed" in res.stdout
+    assert "Benchmarks are automatically disabled" not in res.stdout + res.stderr
