@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_link.catalogue import Catalogue, load_catalogue
+from firmware_link.catalogue import Catalogue, catalogue_for, load_catalogue
+from firmware_link.devicecat import DeviceSpec
 from firmware_link.errors import LinkUrlError
 from rig.conditions import ConditionError, device_absent, parse_condition, unreported
 from rig.criteria import Criterion, CriterionError, parse_criterion, signals_named
@@ -539,7 +540,14 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
     raw_params = c.get("params", {}, lambda v: isinstance(v, dict),
                        "a table of firmware parameters, NAME = number")
     n_joints = len(prof.joints)
-    known = device_catalogue(n_joints).choices("PARAM", "param_id")
+    try:  # what hardware the device has: the parameters, faults and fixtures it can take
+        spec_of_device = device_spec(prof)
+    except ProfileError as err:
+        raise ScenarioError(f"{p}: scenario.profile: {err}") from None
+    # a torque-class device's firmware has its own catalogue (rig/loop.py builds the run from it):
+    # the F/T and D/A calibrations, INTERACTION_LIMIT_N; no current sensor's
+    known = (catalogue_for(DeviceSpec(*spec_of_device)) if "torque" in spec_of_device.drives
+             else device_catalogue(n_joints)).choices("PARAM", "param_id")
     lo, hi = wire_range("PARAM", "value")
     overrides: dict[str, float] = {}
     for key, v in raw_params.items():
@@ -588,10 +596,6 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
 
     fixtures: list[FixtureConfig] = []
     lims = sim_limits(prof, rate)
-    try:  # what hardware the device has: the faults and fixtures it can take
-        spec_of_device = device_spec(prof)
-    except ProfileError as err:
-        raise ScenarioError(f"{p}: scenario.profile: {err}") from None
     raw_fx = data.get("fixtures", [])
     if not isinstance(raw_fx, list):
         raise ScenarioError(f"{p}: fixtures: expected an array of tables [[fixtures]]")

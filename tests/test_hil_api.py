@@ -290,9 +290,9 @@ def test_figures_do_not_draw_a_signal_the_controller_does_not_report(r: HilResul
     save = figures._save
 
     def spy(fig: Figure, path: Path, faults: list[figures.FaultSpan] | None = None,
-            t_end: float = 0.0) -> Path:
+            t_end: float = 0.0, safe: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
         drawn[path.name] = fig
-        return save(fig, path, faults, t_end)
+        return save(fig, path, faults, t_end, safe)
 
     monkeypatch.setattr(figures, "_save", spy)
     assert r.data.meta["controller"] == "PID"
@@ -416,3 +416,22 @@ def test_a_criterion_on_a_signal_the_device_does_not_have_is_refused(tmp_path: P
                  + f'\n[[criteria]]\nname = "x"\n{criterion}\nbelow = 1.0\n')
     with pytest.raises(ScenarioError, match=re.escape(message)):
         load_scenario(f)
+
+
+def test_params_are_checked_against_the_devices_own_catalogue(tmp_path: Path) -> None:
+    from rig.hil import validated_overrides
+    from rig.scenario import load_scenario
+
+    exo = load_scenario("exo_shoulder_rotation")
+    # the exoskeleton's SR-6 limit is a force at its F/T handle (N), not the orthosis's torque
+    v = validated_overrides(duration=None, seed=None, controller=None, preset=None, base=exo, faults=[],
+                            params={"INTERACTION_LIMIT_N": 60.0, "TQ3_MAX_NM": 20.0}, patient=None,
+                            phantom=None)
+    assert v.controller.params == {"INTERACTION_LIMIT_N": 60.0, "TQ3_MAX_NM": 20.0}
+    # a current sensor's calibration: the pwm class's; it used to pass here and fail the handshake
+    with pytest.raises(HilUsageError, match=r"hil.run\(params=…\): CUR1_AMPS_PER_COUNT: unknown firmware "
+                                            r"parameter"):
+        Hil(tmp_path).run(exo, duration=0.1, params={"CUR1_AMPS_PER_COUNT": 1.0})
+    assert not (tmp_path / "run1").exists()
+    with pytest.raises(HilUsageError, match=r"hil.run\(params=…\): DEADMAN_MS: unknown firmware parameter"):
+        Hil(tmp_path).run("lateral_bending", duration=0.1, params={"DEADMAN_MS": 5.0})
