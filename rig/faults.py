@@ -142,8 +142,13 @@ def torque_refusal(f: Fault, n_joints: int) -> str | None:
             or (f.layer == "joint" and f.kind == "locked"):
         return None
     return (f"{f.target}:{f.kind} is a fault of the pwm class's hardware (current sensor, H-bridge, DC "
-            f"motor, supply, gearbox friction); a torque-class device takes pot1..pot{n_joints}, "
-            f"joint1..joint{n_joints}:locked, deadman, link, firmware")
+            f"motor, supply, gearbox friction); {torque_targets(n_joints)}")
+
+
+def torque_targets(n_joints: int) -> str:
+    """What a torque-class device of ``n_joints`` joints takes, for a message."""
+    return (f"a torque-class device takes {joint_range('pot', n_joints)}, "
+            f"{joint_range('joint', n_joints)}:locked, deadman, link, firmware")
 
 
 def device_refusal(f: Fault, n_joints: int, torque: bool, deadman: bool) -> str | None:

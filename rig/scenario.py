@@ -36,7 +36,7 @@ from firmware_link.errors import LinkUrlError
 from rig.conditions import ConditionError, device_absent, parse_condition, unreported
 from rig.criteria import Criterion, CriterionError, parse_criterion, signals_named
 from rig.errors import RigError, ScenarioError
-from rig.faults import GRAMMAR, Fault, FaultError, device_refusal, parse_fault
+from rig.faults import GRAMMAR, Fault, FaultError, device_refusal, parse_fault, torque_targets
 from rig.presets import CONTROLLERS, PRESETS, preset_params
 from sim.fixtures import POSTURES, PROFILES
 from sim.urdf import device_joints, mass_and_reach
@@ -776,7 +776,11 @@ def check_fault(where: str, spec: str, when_text: str | None = None, optional: b
         when = parse_condition(when_text, n_joints) if when_text is not None else None
         fault = parse_fault(spec, when, optional, n_joints)
     except (FaultError, ConditionError) as err:
-        raise ScenarioError(f"{where}: {err}") from None
+        text = str(err)
+        if device is not None and "torque" in device.drives and ": unknown target " in text:
+            # the grammar's list is the pwm class's targets (cur, bridge, motor, supply): not this device's
+            text = f"{text.split('; ')[0].split(': the device has')[0]}; {torque_targets(device.n_joints)}"
+        raise ScenarioError(f"{where}: {text}") from None
     if device is not None:
         why = device_refusal(fault, device.n_joints, "torque" in device.drives, device.deadman)
         if why is not None:

@@ -435,3 +435,11 @@ def test_params_are_checked_against_the_devices_own_catalogue(tmp_path: Path) ->
     assert not (tmp_path / "run1").exists()
     with pytest.raises(HilUsageError, match=r"hil.run\(params=…\): DEADMAN_MS: unknown firmware parameter"):
         Hil(tmp_path).run("lateral_bending", duration=0.1, params={"DEADMAN_MS": 5.0})
+
+
+def test_an_unknown_target_on_the_exoskeleton_lists_only_its_own(tmp_path: Path) -> None:
+    with pytest.raises(HilUsageError) as err:
+        Hil(tmp_path).run("exo_shoulder_rotation", duration=0.1, faults=["pwm:stuck@0.1s"])
+    text = str(err.value)
+    assert "hil.run(faults[0]): fault 'pwm:stuck@0.1s': unknown target 'pwm'" in text
+    assert "pot1..pot7, joint1..joint7:locked, deadman, link, firmware" in text and "cur1" not in text
