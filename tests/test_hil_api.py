@@ -235,16 +235,18 @@ def test_the_summary_puts_failures_first_and_links_each_test(tmp_path: Path) -> 
 @pytest.mark.firmware
 def test_every_run_figure_marks_the_fault(r: HilResult, monkeypatch: pytest.MonkeyPatch,
                                           tmp_path: Path) -> None:
+    from matplotlib.colors import to_rgb
     from matplotlib.figure import Figure
 
     import rig.figures as figures
 
+    assert r.metrics["safe_ticks"] > 0  # pot1 opens at 0.2 s: the firmware goes safe
     drawn: list[tuple[str, Figure]] = []
     save = figures._save
 
     def spy(fig: Figure, path: Path, faults: list[figures.FaultSpan] | None = None,
-            t_end: float = 0.0) -> Path:
-        out = save(fig, path, faults, t_end)
+            t_end: float = 0.0, safe: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+        out = save(fig, path, faults, t_end, safe)
         drawn.append((path.name, fig))
         return out
 
@@ -256,6 +258,8 @@ def test_every_run_figure_marks_the_fault(r: HilResult, monkeypatch: pytest.Monk
         for ax in fig.get_axes():
             onsets = [line.get_xdata()[0] for line in ax.get_lines() if len(set(line.get_xdata())) == 1]
             assert 0.2 in onsets, f"{name}: an axis without the fault's onset"
+            red = [pa for pa in ax.patches if pa.get_facecolor()[:3] == to_rgb("tab:red")]
+            assert red, f"{name}: an axis without the firmware's safe state (red)"
     # from the log alone (rig report, rig run --figures): the time-scheduled fault
     spans = figures.logged_fault_spans(["pot1:open@0.2s", "pot2:open"])
     assert spans == [("fault 0: pot1:open@0.2s", 0.2, None)]
@@ -286,9 +290,9 @@ def test_figures_do_not_draw_a_signal_the_controller_does_not_report(r: HilResul
     save = figures._save
 
     def spy(fig: Figure, path: Path, faults: list[figures.FaultSpan] | None = None,
-            t_end: float = 0.0) -> Path:
+            t_end: float = 0.0, safe: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
         drawn[path.name] = fig
-        return save(fig, path, faults, t_end)
+        return save(fig, path, faults, t_end, safe)
 
     monkeypatch.setattr(figures, "_save", spy)
     assert r.data.meta["controller"] == "PID"
@@ -299,3 +303,143 @@ def test_figures_do_not_draw_a_signal_the_controller_does_not_report(r: HilResul
     assert any(lb.startswith("tau_ext1") for lb in labels)
     notes = " ".join(t.get_text() for ax in fig.get_axes() for t in ax.texts)
     assert "f_hat is not reported in this run" in notes and "w is not reported in this run" in notes
+
+
+# -- the run's own device: what it does not have is refused before the run --------------------
+PWM_ONLY = "is a fault of the pwm class's hardware"
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"faults": ["cur1:open@0.1s"]}, f"hil.run(faults[0]): fault 'cur1:open@0.1s': cur1:open {PWM_ONLY}"),
+    ({"faults": ["pot1:open@0.1s", "bridge2:fault@0.1s"]}, f"hil.run(faults[1]): fault 'bridge2:fault@0.1s': "
+                                                           f"bridge2:fault {PWM_ONLY}"),
+    ({"faults": ["supply:sag=3@0.1s"]}, f"supply:sag {PWM_ONLY}"),
+    ({"faults": ["motor3:torque_loss=0.5@0.1s"]}, f"motor3:torque_loss {PWM_ONLY}"),
+    ({"faults": ["joint1:friction=0.5@0.1s"]}, f"joint1:friction {PWM_ONLY}"),
+    ({"faults": ["cur1:stuck@0.1s"]}, f"cur1:stuck {PWM_ONLY}"),
+    ({"faults": [Hil.fault("pot1:open", when="|current1| > 0.1A")]},
+     "hil.run(faults[0]): fault 'pot1:open': when `|current1| > 0.1A` names 'current1'"),
+    ({"patient": Hil.patient(stiffness=50.0)}, "hil.run(patient=…): a patient_push"),
+    ({"patient": Hil.patient_force("step", 5.0)}, "hil.run(patient=…): a patient_force"),
+    ({"phantom": Hil.phantom(stiffness=500.0)}, "hil.run(phantom=…): a spring_phantom"),
+])
+def test_the_exoskeleton_refuses_what_it_does_not_have_before_the_run(
+        tmp_path: Path, kwargs: dict[str, object], message: str) -> None:
+    # a torque-class device (pots on a bipolar A/D, drives in torque mode): no current sensor, H-bridge,
+    # DC motor, supply or gearbox friction to fault, no head for the orthosis's phantom and patient
+    with pytest.raises(HilUsageError) as err:
+        Hil(tmp_path).run("exo_shoulder_rotation", duration=0.1, **kwargs)  # type: ignore[arg-type]
+    assert message in str(err.value), str(err.value)
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "run1").exists()  # refused before anything started
+
+
+def test_the_orthosis_refuses_a_dead_man_fault_before_the_run(tmp_path: Path) -> None:
+    with pytest.raises(HilUsageError, match=r"hil.run\(faults\[0\]\): fault 'deadman:release@0.1s': deadman: "
+                                            r"this device has no dead-man button"):
+        Hil(tmp_path).run("lateral_bending", duration=0.1, faults=["deadman:release@0.1s"])
+    assert not (tmp_path / "run1").exists()
+
+
+def test_a_scenario_file_is_checked_against_its_device(tmp_path: Path) -> None:
+    # rig check and rig run read the same rules: a pwm-only fault on the exoskeleton fails on loading
+    from rig.errors import ScenarioError
+    from rig.scenario import check_fault, load_scenario
+
+    text = (ROOT / "scenarios" / "exo_shoulder_rotation.toml").read_text()
+    bad = tmp_path / "exo_cur.toml"
+    bad.write_text(text + '\n[[faults]]\nspec = "cur3:open@1s"\n')
+    with pytest.raises(ScenarioError, match=rf"faults\[0\]: fault 'cur3:open@1s': cur3:open {PWM_ONLY}"):
+        load_scenario(bad)
+    from virtual_device import device_spec, load_profile
+
+    exo = device_spec(load_profile("upper_limb_exoskeleton"))
+    with pytest.raises(ScenarioError, match=rf"--fault 1: fault 'supply:sag=2': supply:sag {PWM_ONLY}"):
+        check_fault("--fault 1", "supply:sag=2", n_joints=7, device=exo)
+    assert check_fault("--fault 1", "pot3:open@1s", n_joints=7, device=exo).target == "pot3"
+
+
+@pytest.fixture(scope="module")
+def exo(tmp_path_factory: pytest.TempPathFactory) -> HilResult:
+    """0.3 s of the exoskeleton's shoulder rotation (the in-process firmware: no NJ=7 build)."""
+    return Hil(tmp_path_factory.mktemp("exo"), firmware="inproc", figures=False).run(
+        "exo_shoulder_rotation", duration=0.3)
+
+
+@pytest.mark.parametrize(("name", "why"), [
+    ("duty1", "record has no 'duty' field"),
+    ("|current3|", "no current sensor"),
+    ("adc_cur1", "no current sensor"),
+    ("diag", "no H-bridge"),
+    ("tau_friction2", "no joint friction"),
+    ("est_tau1", "no Kalman"),
+    ("est_sigma1", "no Kalman"),
+])
+def test_a_signal_the_exoskeleton_does_not_have_is_refused(exo: HilResult, name: str, why: str) -> None:
+    # its log keeps these columns at 0 (or fills adc's cur slots with the F/T counts): an assertion on
+    # them would pass without looking at anything
+    exo.checks.clear()
+    base = name.strip("|")
+    for call in (lambda: exo.signal(name), lambda: exo.assert_max(name, below=1.0),
+                 lambda: exo.assert_holds(f"{name} < 1"), lambda: exo.expect(f"{name} > 1")):
+        with pytest.raises(HilUsageError, match=re.escape(base)) as err:
+            call()
+        assert why in str(err.value) and "\n" not in str(err.value)
+    assert not exo.checks
+
+
+def test_the_exoskeletons_drive_signals_are_reachable(exo: HilResult) -> None:
+    dac = exo.signal("dac3")  # the D/A counts of its torque references, 0 .. 4095
+    assert dac.min() >= 0 and dac.max() <= 4095 and np.ptp(dac) > 0
+    assert exo.assert_max("|voltage3|", below="10.1V") <= 10.0  # the D/A's volts
+
+
+@pytest.mark.firmware
+def test_the_orthosis_has_no_dac_signal(r: HilResult) -> None:
+    with pytest.raises(HilUsageError, match=r"'dac1' is not in this run's log: its record has no 'dac' field "
+                                            r"\(a pwm-class device's: its H-bridges take duty1, duty2\)"):
+        r.signal("dac1")
+
+
+@pytest.mark.parametrize(("scenario", "criterion", "message"), [
+    ("exo_shoulder_rotation", 'max = "|current3|"', "current3 is no signal of a torque-class device"),
+    ("exo_shoulder_rotation", 'max = "duty1"', "duty1 is no signal of a torque-class device"),
+    ("lateral_bending", 'max = "dac1"', "dac1 is no signal of a pwm-class device"),
+])
+def test_a_criterion_on_a_signal_the_device_does_not_have_is_refused(tmp_path: Path, scenario: str,
+                                                                    criterion: str, message: str) -> None:
+    from rig.errors import ScenarioError
+    from rig.scenario import load_scenario
+
+    f = tmp_path / "s.toml"
+    f.write_text((ROOT / "scenarios" / f"{scenario}.toml").read_text()
+                 + f'\n[[criteria]]\nname = "x"\n{criterion}\nbelow = 1.0\n')
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        load_scenario(f)
+
+
+def test_params_are_checked_against_the_devices_own_catalogue(tmp_path: Path) -> None:
+    from rig.hil import validated_overrides
+    from rig.scenario import load_scenario
+
+    exo = load_scenario("exo_shoulder_rotation")
+    # the exoskeleton's SR-6 limit is a force at its F/T handle (N), not the orthosis's torque
+    v = validated_overrides(duration=None, seed=None, controller=None, preset=None, base=exo, faults=[],
+                            params={"INTERACTION_LIMIT_N": 60.0, "TQ3_MAX_NM": 20.0}, patient=None,
+                            phantom=None)
+    assert v.controller.params == {"INTERACTION_LIMIT_N": 60.0, "TQ3_MAX_NM": 20.0}
+    # a current sensor's calibration: the pwm class's; it used to pass here and fail the handshake
+    with pytest.raises(HilUsageError, match=r"hil.run\(params=…\): CUR1_AMPS_PER_COUNT: unknown firmware "
+                                            r"parameter"):
+        Hil(tmp_path).run(exo, duration=0.1, params={"CUR1_AMPS_PER_COUNT": 1.0})
+    assert not (tmp_path / "run1").exists()
+    with pytest.raises(HilUsageError, match=r"hil.run\(params=…\): DEADMAN_MS: unknown firmware parameter"):
+        Hil(tmp_path).run("lateral_bending", duration=0.1, params={"DEADMAN_MS": 5.0})
+
+
+def test_an_unknown_target_on_the_exoskeleton_lists_only_its_own(tmp_path: Path) -> None:
+    with pytest.raises(HilUsageError) as err:
+        Hil(tmp_path).run("exo_shoulder_rotation", duration=0.1, faults=["pwm:stuck@0.1s"])
+    text = str(err.value)
+    assert "hil.run(faults[0]): fault 'pwm:stuck@0.1s': unknown target 'pwm'" in text
+    assert "pot1..pot7, joint1..joint7:locked, deadman, link, firmware" in text and "cur1" not in text
