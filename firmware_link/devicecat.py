@@ -208,6 +208,10 @@ PARAM_TABLE: tuple[tuple[str, int] | tuple[JointParam, ...], ...] = (
     _g("DIFF_MODE", 110), _g("STA_L", 111),
     _g("EST_KO", 120), _g("EST_SOURCE", 121), _g("EST_KIND", 122), _g("EST_Q_TAU", 123),
     _g("EST_Q_ACC", 124), _g("EST_R", 125),
+    # the joints under test (bit j - 1: joint j runs CONFIG.controller; the others hold their
+    # reference with the PID, KPj/KIj/KDj): docs/protocol.md "Joints under test". The rig sends
+    # it only when some joint is held, so a run of every joint is today's on the wire
+    _g("CONTROLLER_JOINTS", 150),
 )
 
 #: the parameters of the torque class and the device extras (docs/protocol.md "Torque drives"),
@@ -450,11 +454,11 @@ def _messages(spec: DeviceSpec) -> list[str]:
     sig = [_sg(f"k_a{j}", 16 * (j - 1), 16, False, "0.001", "0", "65.535", "", "RIG") for j in js]
     sig += [_sg(f"k_b{j}", 16 * (n + j - 1), 16, False, "0.001", "0", "65.535", "", "RIG") for j in js]
     out.append(_bo(82, "TELEM_GAIN", 32 * n, "FW", sig))
-    # TELEM_IMP: w, f_hat1..N, ddelta_src, spare
+    # TELEM_IMP: w, f_hat1..N, ddelta_src, held (bit j - 1: joint j holds its reference)
     sig = [_sg("w", 0, 16, False, "2e-05", "0", "1.3107", "", "RIG")]
     sig += [_sg(f"f_hat{j}", 16 * j, 16, True, "0.0001", "-3.2768", "3.2767", "N.m", "RIG") for j in js]
     sig += [_sg("ddelta_src", 16 + 16 * n, 8, False, "1", "0", "255", "", "RIG"),
-            _sg("spare", 24 + 16 * n, 8, False, "1", "0", "255", "", "RIG")]
+            _sg("held", 24 + 16 * n, 8, False, "1", "0", "255", "", "RIG")]
     out.append(_bo(83, "TELEM_IMP", 32 + 16 * n, "FW", sig))
     return out
 
@@ -501,6 +505,8 @@ def _comments(spec: DeviceSpec) -> list[str]:
         'the estimated interaction torque f_hat.";',
         'CM_ SG_ 32 telemetry_level "0: TELEM_REF, TELEM_CTRL; 1: also TELEM_GAIN, TELEM_IMP.";',
         'CM_ SG_ 83 ddelta_src "0: filtered finite difference, 1: super-twisting differentiator.";',
+        'CM_ SG_ 83 held "Bit j-1 set: joint j holds its reference with the PID (PARAM CONTROLLER_JOINTS); '
+        '0: every joint runs the controller.";',
     ]
     lines += [f'CM_ SG_ 81 s{j} "PID: tracking error q{j} - q_d{j}; sliding-mode controllers: S{j}.";'
               for j in js]

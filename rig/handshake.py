@@ -188,6 +188,11 @@ def config_refusal(cat: Catalogue, ack: dict[str, float], params: dict[str, floa
         pname = {v: k for k, v in cat.choices("PARAM", "param_id").items()}.get(pid)
         if pname is None:
             why += f" for PARAM id {pid}, which the catalogue does not define"
+        elif pname == "CONTROLLER_JOINTS":
+            value = f" = {params[pname]:g}" if pname in params else ""
+            why += (f" for PARAM {pid} ({pname}){value}, the joints under test: the firmware does not "
+                    "know it (one older than this catalogue: rebuild it), or not with this controller "
+                    "(the ASMC runs on every joint); docs/protocol.md \"Joints under test\"")
         else:
             value = f" = {params[pname]:g}" if pname in params else ""
             why += (f" for PARAM {pid} ({pname}){value}: outside the range the firmware accepts "

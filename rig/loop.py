@@ -530,6 +530,9 @@ class Run:
                     "firmware_version": fid.version, "protocol_version": fid.protocol_version,
                     "faults": [f.spec for f in self.fault_set.faults],
                     "format": "orthosis-hil log 1"}
+            if sc.controller.held_joints(n_joints):  # only then: a run of every joint keeps its bytes
+                meta["controller_joints"] = sorted(set(sc.controller.joints or ()))
+                meta["held_joints"] = sc.controller.held_joints(n_joints)
             n_adc = len(cat["SENSOR"].signals) - 2  # the SENSOR's raw values after tick and status
             rec = (Recorder(log_path, meta, layout=tick_layout(n_joints, True, n_adc)) if torque
                    else Recorder(log_path, meta, n_joints=n_joints))

@@ -56,9 +56,23 @@ class ControllerConfig:
     speed_filter_hz: float | None = None
     backemf_comp: bool = True
     differentiator: str = "fd"  # "fd" filtered finite difference, "sta" super-twisting
+    #: the joints under test (1-based), which run this controller; the others hold their
+    #: reference with the PID and their KPj/KIj/KDj. None: every joint (today's runs)
+    joints: tuple[int, ...] | None = None
+    #: the PID preset whose KPj/KIj/KDj the held joints take (None: the gains the preset and
+    #: params give them, else the firmware's defaults); controller.params still override
+    hold_preset: str | None = None
+
+    def held_joints(self, n_joints: int) -> list[int]:
+        """The joints (1-based) that hold their reference instead of running the controller."""
+        if self.joints is None:
+            return []
+        return [j for j in range(1, n_joints + 1) if j not in self.joints]
 
     def firmware_params(self, n_joints: int = 2) -> dict[str, float]:
-        """The PARAMs for a device of ``n_joints`` joints (rig/presets.py preset_params)."""
+        """The PARAMs for a device of ``n_joints`` joints (rig/presets.py preset_params), and
+        CONTROLLER_JOINTS when a joint is held (never otherwise: a run of every joint is the
+        same on the wire as before the parameter existed)."""
         out = {"SPEED_FILTER_HZ": 25.0}
         try:
             out.update(preset_params(self.name, self.preset, n_joints, self.params))
@@ -68,7 +82,16 @@ class ControllerConfig:
             out["SPEED_FILTER_HZ"] = self.speed_filter_hz
         out.update(BACKEMF_COMP=1.0 if self.backemf_comp else 0.0,
                    DIFF_MODE=1.0 if self.differentiator == "sta" else 0.0)
+        held = self.held_joints(n_joints)
+        if self.hold_preset is not None and held:
+            try:
+                hold = preset_params("PID", self.hold_preset, n_joints, self.params)
+            except ValueError as err:
+                raise ScenarioError(f"controller.hold_preset: {err}") from None
+            out.update({f"{g}{j}": hold[f"{g}{j}"] for j in held for g in ("KP", "KI", "KD")})
         out.update(self.params)
+        if held:
+            out["CONTROLLER_JOINTS"] = float(sum(1 << (j - 1) for j in sorted(set(self.joints or ()))))
         return out
 
 
@@ -543,6 +566,9 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
     lo, hi = wire_range("PARAM", "value")
     overrides: dict[str, float] = {}
     for key, v in raw_params.items():
+        if key == "CONTROLLER_JOINTS":
+            raise ScenarioError(f"{p}: controller.params.CONTROLLER_JOINTS: set by controller.joints; "
+                                "write the joints under test as joints = [3] in [controller]")
         if key not in known:
             raise ScenarioError(f"{p}: controller.params.{key_text(key)}: unknown firmware parameter; "
                                 f"known: {', '.join(sorted(known))}")
@@ -558,8 +584,16 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
                          if "speed_filter_hz" in c.table else None),
         backemf_comp=c.boolean("backemf_comp", True),
         differentiator=c.string("differentiator", "fd", ("fd", "sta")),
+        joints=controller_joints(p, c.table["joints"], cname, n_joints, prof.name) if "joints" in c.table
+        else None,
+        hold_preset=c.string("hold_preset", None, tuple(PRESETS["PID"])) if "hold_preset" in c.table else None,
     )
+    c.used.add("joints")
     c.done()
+    if ctl.hold_preset is not None and ctl.joints is None:
+        raise ScenarioError(f"{p}: controller.hold_preset: no joint is held; name the joints under test "
+                            "in controller.joints (the others hold with the preset's gains), or drop "
+                            "hold_preset")
 
     t = _Reader(p, "therapy", data.get("therapy", {}))
     steep = t.number("steepness", 10.0, lo=0.0, lo_open=True, hi=100.0)
@@ -684,6 +718,30 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
     )
 
 
+def controller_joints(p: Path, v: Any, controller: str, n_joints: int, device: str) -> tuple[int, ...]:
+    """``controller.joints``: the joints under test, numbers 1..N, each once, at least one; one line
+    naming the field and the fix otherwise."""
+    where = f"{p}: controller.joints"
+    fix = (f"list the joints under test by number, 1 to {n_joints} ({device}), e.g. joints = [{min(3, n_joints)}]; "
+           "the others hold their reference")
+    if not isinstance(v, list) or not v:
+        raise ScenarioError(f"{where}: expected a non-empty list of joint numbers, got {show(v)}; {fix}")
+    seen: set[int] = set()
+    for i, j in enumerate(v):
+        if isinstance(j, bool) or not isinstance(j, int):
+            raise ScenarioError(f"{where}[{i}]: expected a joint number, got {show(j)}; {fix}")
+        if not 1 <= j <= n_joints:
+            raise ScenarioError(f"{where}[{i}]: joint {j} is outside 1..{n_joints}; {fix}")
+        if j in seen:
+            raise ScenarioError(f"{where}[{i}]: joint {j} is listed twice; list each joint under test once")
+        seen.add(j)
+    if controller == "ASMC" and len(seen) < n_joints:
+        raise ScenarioError(f"{where}: the ASMC couples the joints (S/|S| over all of them, [GV2019] "
+                            "eq. 19-24) and runs on every joint; drop controller.joints, or use PID, SMC "
+                            "or FSMC")
+    return tuple(v)
+
+
 SEED = (0, 2**32 - 1)
 DURATION = (0.0, 86400.0, True)  # lo, hi, lo open: s
 WORKSPACE_M = 1.0  # anchors, attachments: the device is 0.11 m tall (profile geometry)
@@ -786,6 +844,9 @@ def apply_overrides(sc: Scenario, *, seed: int | None = None, duration: float | 
     if profile is not None:
         prof = profile_option(profile)
         check_angles("--profile", prof, sc.initial_q_deg, sc.waypoints)
+        if sc.controller.joints is not None:
+            controller_joints(Path("--profile"), list(sc.controller.joints), sc.controller.name,
+                              len(prof.joints), prof.name)
         lims = sim_limits(prof, sc.tick_rate_hz)
         for i, fx in enumerate(sc.fixtures):
             for key, v in fx.params.items():

@@ -368,7 +368,9 @@ class DeviceCore:
         build = build_device(spec)
         self.spec = spec
         self.cat = catalogue_for(spec)  # type: ignore[arg-type]
-        self.fw = Firmware(ctypes.CDLL(str(build / "libfwcore.so")), nj_core(build))
+        # the orthosis's own build (a plain 2-joint spec) has its core in the repository
+        core = CORE_DIR if build == FIRMWARE_DIR / "build" / "host" else nj_core(build)
+        self.fw = Firmware(ctypes.CDLL(str(build / "libfwcore.so")), core)
         self.telemetry_level = telemetry_level
 
     def send(self, name: str, values: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
@@ -376,13 +378,14 @@ class DeviceCore:
         self.fw.feed(encode_frame(self.cat[name].frame_id, self.cat.encode_physical(name, values)))
         return [(self.cat.by_id[i].name, self.cat.decode_physical(i, p)) for i, p in self.fw.sent]
 
-    def configure(self, params: dict[str, float]) -> dict[str, float]:
+    def configure(self, params: dict[str, float], controller: str = "PID") -> dict[str, float]:
         ids = self.cat.choices("PARAM", "param_id")
         (ident,) = self.send("HELLO", {"protocol_version": 2, "tick_rate_hz": 1000, "pacing": 0})
         assert ident[0] == "IDENT"
         for name, value in params.items():
             assert self.send("PARAM", {"param_id": ids[name], "value": value}) == []
-        (ack,) = self.send("CONFIG", {"controller": 0, "control_period_ticks": 1, "link_timeout_ms": 50,
+        (ack,) = self.send("CONFIG", {"controller": self.cat.choices("CONFIG", "controller")[controller],
+                                      "control_period_ticks": 1, "link_timeout_ms": 50,
                                       "bad_frame_limit": 10, "n_waypoints": 0, "n_params": len(params),
                                       "start": 1, "telemetry_level": self.telemetry_level})
         assert ack[0] == "CONFIG_ACK"

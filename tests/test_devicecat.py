@@ -55,7 +55,7 @@ def test_the_generated_catalogue_loads_in_cantools_with_the_contract_names(n: in
     assert sig["TELEM_REF"] == ["tick", "controller", *[f"q_d{j}" for j in js], "bad_frames"]
     assert sig["TELEM_CTRL"] == [*[f"tau{j}" for j in js], *[f"s{j}" for j in js]]
     assert sig["TELEM_GAIN"] == [*[f"k_a{j}" for j in js], *[f"k_b{j}" for j in js]]
-    assert sig["TELEM_IMP"] == ["w", *[f"f_hat{j}" for j in js], "ddelta_src", "spare"]
+    assert sig["TELEM_IMP"] == ["w", *[f"f_hat{j}" for j in js], "ddelta_src", "held"]
     for m in db.messages:  # the bytes its signals need, no more
         end = max(s.start + s.length for s in m.signals)
         assert m.length == (end + 7) // 8, m.name

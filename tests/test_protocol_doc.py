@@ -72,7 +72,10 @@ FW_C = Path(__file__).resolve().parents[1] / "firmware" / "core"
 
 
 def _c_number(expr: str) -> float:
-    return float(eval(re.sub(r"(\d)f\b", r"\1", expr), {"__builtins__": {}}))
+    """A C constant expression of set_defaults: float and unsigned literals, and FW_NJ (the
+    orthosis's 2: CONTROLLER_JOINTS's every-joint mask, (1u << FW_NJ) - 1u)."""
+    py = re.sub(r"(\d)u\b", r"\1", re.sub(r"(\d)f\b", r"\1", expr))
+    return float(eval(py, {"__builtins__": {}, "FW_NJ": 2}))
 
 
 def firmware_defaults() -> dict[str, float]:

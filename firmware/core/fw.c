@@ -89,6 +89,7 @@ static void set_defaults(fw_params_t *p)
     p->current_max_a = 2.0f;
     p->overcurrent_a = 0.6f;
     p->overcurrent_ms = 200.0f;
+    p->ctl_joints = (1u << FW_NJ) - 1u; /* FW_JOINTS_ALL: every joint runs CONFIG.controller */
     p->interaction_limit = 0.25f;
     p->interaction_ms = 20.0f;
     for (j = 0; j < FW_NJ; ++j) {
@@ -254,6 +255,17 @@ static int finite_pos(float v) { return isfinite(v) && v > 0.0f; }
 static int in_range(float v, float lo, float hi) { return isfinite(v) && v >= lo && v <= hi; }
 #endif
 
+/* CONTROLLER_JOINTS: a whole number from 1 to 2^FW_NJ - 1, the bits of the joints under test
+ * (docs/protocol.md "Joints under test"); anything else is refused */
+static uint32_t joint_mask(float v, int *ok)
+{
+    if (!(isfinite(v) && v >= 1.0f && v <= (float)FW_JOINTS_ALL && floorf(v) == v)) {
+        *ok = 0;
+        return FW_JOINTS_ALL;
+    }
+    return (uint32_t)v;
+}
+
 static void set_param(fw_t *fw, uint16_t pid, float v)
 {
     fw_params_t *p = &fw->p;
@@ -354,6 +366,7 @@ static void set_param(fw_t *fw, uint16_t pid, float v)
         case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_TAU_CHOICE: p->est_q_tau = v; ok = finite_pos(v); break;
         case PROTO_MSGS_PARAM_PARAM_ID_EST_Q_ACC_CHOICE: p->est_q_acc = v; ok = ok && v >= 0.0f; break;
         case PROTO_MSGS_PARAM_PARAM_ID_EST_R_CHOICE: p->est_r = v; ok = finite_pos(v); break;
+        case PROTO_MSGS_PARAM_PARAM_ID_CONTROLLER_JOINTS_CHOICE: p->ctl_joints = joint_mask(v, &ok); break;
 #if FW_DRIVE_TORQUE_MASK
         case PROTO_MSGS_PARAM_PARAM_ID_DAC_ZERO_COUNTS_CHOICE: p->dac_zero_counts = v; ok = in_range(v, 0.0f, (float)FW_DAC_MAX); break;
         case PROTO_MSGS_PARAM_PARAM_ID_DAC_VOLTS_PER_COUNT_CHOICE: p->dac_volts_per_count = v; ok = finite_pos(v); break;
@@ -440,6 +453,13 @@ static fw_status_t on_config(fw_t *fw, const uint8_t *payload, size_t len)
     a.bad_param_id = fw->bad_param_id;
     a.bad_waypoint = fw->bad_waypoint;
     a.reserved = 0u;
+    if (a.result == PROTO_MSGS_CONFIG_ACK_RESULT_OK_CHOICE && c.controller == (uint8_t)FW_CTL_ASMC &&
+        fw->p.ctl_joints != FW_JOINTS_ALL) {
+        /* the ASMC couples the joints (S / |S|, [GV2019] eq. 19-24) and shapes every joint's
+         * reference: it runs on every joint or not at all */
+        a.result = PROTO_MSGS_CONFIG_ACK_RESULT_BAD_PARAM_VALUE_CHOICE;
+        a.bad_param_id = PROTO_MSGS_PARAM_PARAM_ID_CONTROLLER_JOINTS_CHOICE;
+    }
     if (a.result == PROTO_MSGS_CONFIG_ACK_RESULT_OK_CHOICE) {
         const float dt = (float)c.control_period_ticks / (float)fw->tick_rate_hz;
         fw->controller = c.controller;
@@ -579,6 +599,21 @@ static void check_plausible(fw_t *fw, int idx, int bad, fw_faults_t fault)
     }
 }
 
+/* [GV2019] eq. 49-50 on every joint: out's tau, and s = the error q - q_d */
+static void pid_step(fw_t *fw, const ctl_in_t *in, float dt, ctl_out_t *out)
+{
+    float delta[FW_NJ];
+    int j;
+    for (j = 0; j < FW_NJ; ++j) {
+        delta[j] = in->q[j] - in->qd[j];
+    }
+    ctl_pid_step(&fw->p.pid, &fw->pid, delta, in->ddelta, dt, fw->p.tau_max, out->tau);
+    for (j = 0; j < FW_NJ; ++j) {
+        out->s[j] = delta[j];
+        out->k_a[j] = out->k_b[j] = 0.0f;
+    }
+}
+
 static void control_step(fw_t *fw, const uint16_t adc_pot[FW_NJ], const uint16_t adc_cur[FW_NJ])
 {
     const float dt = (float)fw->period_ticks / (float)fw->tick_rate_hz;
@@ -672,18 +707,21 @@ static void control_step(fw_t *fw, const uint16_t adc_pot[FW_NJ], const uint16_t
     case FW_CTL_ASMC: ctl_asmc_step(&p->asmc, &p->model, &fw->asmc, &in, &out); break;
     case FW_CTL_FSMC: ctl_fsmc_step(&p->fsmc, &p->model, &fw->fsmc, &in, &out); break;
     case FW_CTL_PID:
-    default: {
-        float delta[FW_NJ];
-        for (j = 0; j < FW_NJ; ++j) {
-            delta[j] = in.q[j] - in.qd[j];
-        }
-        ctl_pid_step(&p->pid, &fw->pid, delta, in.ddelta, dt, p->tau_max, out.tau);
-        for (j = 0; j < FW_NJ; ++j) {
-            out.s[j] = delta[j];
-            out.k_a[j] = out.k_b[j] = 0.0f;
-        }
-        break;
+    default: pid_step(fw, &in, dt, &out); break;
     }
+    if (fw->controller != (uint8_t)FW_CTL_PID && p->ctl_joints != FW_JOINTS_ALL) {
+        /* the joints not under test hold their reference: the PID's torque, with their gains */
+        ctl_out_t hold;
+        pid_step(fw, &in, dt, &hold);
+        for (j = 0; j < FW_NJ; ++j) {
+            if ((p->ctl_joints >> (unsigned)j) & 1u) {
+                fw->pid.integral[j] = 0.0f; /* the PID does not run on a joint under test */
+            } else {
+                out.tau[j] = hold.tau[j];
+                out.s[j] = hold.s[j];
+                out.k_a[j] = out.k_b[j] = 0.0f;
+            }
+        }
     }
     for (j = 0; j < FW_NJ; ++j) {
         float tau = out.tau[j];
@@ -744,7 +782,7 @@ static fw_status_t send_outputs(fw_t *fw)
         ti.w = FW_ENC_U16(telem_imp_w, fw->w);
         fw_pack_telem_imp(&ti, fw->f_hat);
         ti.ddelta_src = (uint8_t)fw->p.diff_mode;
-        ti.spare = 0u;
+        ti.held = (uint8_t)(FW_JOINTS_ALL & ~fw->p.ctl_joints); /* 0: none held */
         (void)proto_msgs_telem_imp_pack(buf, &ti, sizeof(buf));
         if (send(fw, PROTO_MSGS_TELEM_IMP_FRAME_ID, buf, PROTO_MSGS_TELEM_IMP_LENGTH) != FW_OK) {
             st = FW_ERR_SEND;

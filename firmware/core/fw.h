@@ -52,6 +52,8 @@ typedef enum { FW_STATE_IDLE = 0, FW_STATE_RUN = 1, FW_STATE_SAFE = 2 } fw_state
 #define FW_FAULTS_SELF_CLEARING ((fw_faults_t)(FW_FAULT_LINK_SILENCE | FW_FAULT_BAD_FRAMES | FW_FAULT_WALL_GUARD))
 /* COMMAND.enable: every bridge on */
 #define FW_ENABLE_ALL ((uint8_t)((1u << FW_NJ) - 1u))
+/* PARAM CONTROLLER_JOINTS: every joint under test (the default: none held) */
+#define FW_JOINTS_ALL ((uint32_t)((1u << FW_NJ) - 1u))
 
 typedef enum {
     FW_EV_HELLO,
@@ -97,6 +99,9 @@ typedef struct {
     float current_max_a;   /* |I| above this is implausible */
     float overcurrent_a;   /* |I| above this for overcurrent_ms: sustained overcurrent */
     float overcurrent_ms;
+    /* the joints under test (PARAM CONTROLLER_JOINTS): bit j set, joint j runs CONFIG.controller;
+     * clear, it holds its reference with the PID (KPj/KIj/KDj). FW_JOINTS_ALL: none held */
+    uint32_t ctl_joints;
     float interaction_limit; /* N.m: |f_hat| above it for interaction_ms forces the patient */
     float interaction_ms;
     /* torque drives (FW_DRIVE_TORQUE): D/A counts = dac_zero_counts + clamp(tau, +-tq_max_nm[j])

@@ -27,7 +27,7 @@
 
 #include "params.h" /* N_PARAMS, PARAM_ID[], PARAM_RANGE[], PARAM_DEFAULT[], P_<NAME> */
 
-enum { R_ANY, R_NONZERO, R_POS, R_NONNEG, R_UNIT, R_FLAG };
+enum { R_ANY, R_NONZERO, R_POS, R_NONNEG, R_UNIT, R_FLAG, R_CLOSED };
 enum { IDLE = 0, RUN = 1, SAFE = 2 };
 enum { F_SILENCE = 1, F_BAD = 2, F_POT1 = 4, F_CUR1 = 16, F_DIAG1 = 64, F_GUARD = 256, F_OVER = 512,
        F_LIMIT = 1024, F_INTER = 2048 };
@@ -190,12 +190,17 @@ static void enter_safe(unsigned bit)
     fw.enable = 0;
 }
 
-static int accepts(int rng, double v)
+/* The table's one closed range is CONTROLLER_JOINTS' (docs/protocol.md "Joints under test"), a
+ * whole number. This firmware runs only the PID, and a held joint's hold is the PID with its own
+ * gains, so any mask it accepts runs as every joint does */
+static int accepts(int i, double v)
 {
+    const int rng = PARAM_RANGE[i];
     if (!isfinite(v)) {
         return 0;
     }
     switch (rng) {
+    case R_CLOSED: return v >= PARAM_LO[i] && v <= PARAM_HI[i] && floor(v) == v;
     case R_NONZERO: return v != 0.0;
     case R_POS: return v > 0.0;
     case R_NONNEG: return v >= 0.0;
@@ -416,7 +421,7 @@ static void on_param(const uint8_t *m)
     memcpy(&v, &bits, 4);
     for (i = 0; i < N_PARAMS; ++i) {
         if (PARAM_ID[i] == id) {
-            ok = accepts(PARAM_RANGE[i], (double)v);
+            ok = accepts(i, (double)v);
             if (ok) {
                 fw.p[i] = (double)v;
             }

@@ -2106,7 +2106,7 @@ int proto_msgs_telem_imp_pack(
     dst_p[4] |= pack_left_shift_u16(f_hat2, 0u, 0xffu);
     dst_p[5] |= pack_right_shift_u16(f_hat2, 8u, 0xffu);
     dst_p[6] |= pack_left_shift_u8(src_p->ddelta_src, 0u, 0xffu);
-    dst_p[7] |= pack_left_shift_u8(src_p->spare, 0u, 0xffu);
+    dst_p[7] |= pack_left_shift_u8(src_p->held, 0u, 0xffu);
 
     return (8);
 }
@@ -2132,7 +2132,7 @@ int proto_msgs_telem_imp_unpack(
     f_hat2 |= unpack_left_shift_u16(src_p[5], 8u, 0xffu);
     dst_p->f_hat2 = (int16_t)f_hat2;
     dst_p->ddelta_src = unpack_right_shift_u8(src_p[6], 0u, 0xffu);
-    dst_p->spare = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
+    dst_p->held = unpack_right_shift_u8(src_p[7], 0u, 0xffu);
 
     return (0);
 }
@@ -2234,24 +2234,24 @@ bool proto_msgs_telem_imp_ddelta_src_is_in_phys_range(float value)
     return ((value >= 0.0f) && (value <= 255.0f));
 }
 
-uint8_t proto_msgs_telem_imp_spare_encode(float value)
+uint8_t proto_msgs_telem_imp_held_encode(float value)
 {
     return (uint8_t)(cantools_unsigned_from_double(roundf(value)));
 }
 
-float proto_msgs_telem_imp_spare_decode(uint8_t value)
+float proto_msgs_telem_imp_held_decode(uint8_t value)
 {
     return ((float)value);
 }
 
-bool proto_msgs_telem_imp_spare_is_in_range(uint8_t value)
+bool proto_msgs_telem_imp_held_is_in_range(uint8_t value)
 {
     (void)value;
 
     return (true);
 }
 
-bool proto_msgs_telem_imp_spare_is_in_phys_range(float value)
+bool proto_msgs_telem_imp_held_is_in_phys_range(float value)
 {
     return ((value >= 0.0f) && (value <= 255.0f));
 }

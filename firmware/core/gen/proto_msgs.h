@@ -200,6 +200,7 @@ extern "C" {
 #define PROTO_MSGS_PARAM_PARAM_ID_EST_Q_TAU_CHOICE (123u)
 #define PROTO_MSGS_PARAM_PARAM_ID_EST_Q_ACC_CHOICE (124u)
 #define PROTO_MSGS_PARAM_PARAM_ID_EST_R_CHOICE (125u)
+#define PROTO_MSGS_PARAM_PARAM_ID_CONTROLLER_JOINTS_CHOICE (150u)
 
 #define PROTO_MSGS_COMMAND_STATE_IDLE_CHOICE (0u)
 #define PROTO_MSGS_COMMAND_STATE_RUN_CHOICE (1u)
@@ -290,7 +291,7 @@ extern "C" {
 #define PROTO_MSGS_TELEM_IMP_F_HAT1_NAME "f_hat1"
 #define PROTO_MSGS_TELEM_IMP_F_HAT2_NAME "f_hat2"
 #define PROTO_MSGS_TELEM_IMP_DDELTA_SRC_NAME "ddelta_src"
-#define PROTO_MSGS_TELEM_IMP_SPARE_NAME "spare"
+#define PROTO_MSGS_TELEM_IMP_HELD_NAME "held"
 
 /**
  * Signals in message HELLO.
@@ -871,11 +872,13 @@ struct proto_msgs_telem_imp_t {
     uint8_t ddelta_src;
 
     /**
+     * Bit j-1 set: joint j holds its reference with the PID (PARAM CONTROLLER_JOINTS); 0: every joint runs the controller.
+     *
      * Range: 0..255 (0..255 -)
      * Scale: 1
      * Offset: 0
      */
-    uint8_t spare;
+    uint8_t held;
 };
 
 /**
@@ -3926,7 +3929,7 @@ bool proto_msgs_telem_imp_ddelta_src_is_in_phys_range(float value);
  *
  * @return Encoded signal.
  */
-uint8_t proto_msgs_telem_imp_spare_encode(float value);
+uint8_t proto_msgs_telem_imp_held_encode(float value);
 
 /**
  * Decode given signal by applying scaling and offset.
@@ -3935,7 +3938,7 @@ uint8_t proto_msgs_telem_imp_spare_encode(float value);
  *
  * @return Decoded signal.
  */
-float proto_msgs_telem_imp_spare_decode(uint8_t value);
+float proto_msgs_telem_imp_held_decode(uint8_t value);
 
 /**
  * Check that given signal is in allowed range.
@@ -3944,7 +3947,7 @@ float proto_msgs_telem_imp_spare_decode(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool proto_msgs_telem_imp_spare_is_in_range(uint8_t value);
+bool proto_msgs_telem_imp_held_is_in_range(uint8_t value);
 
 /**
  * Check that given physical value is in allowed range before encoding.
@@ -3957,7 +3960,7 @@ bool proto_msgs_telem_imp_spare_is_in_range(uint8_t value);
  *
  * @return true if in range, false otherwise.
  */
-bool proto_msgs_telem_imp_spare_is_in_phys_range(float value);
+bool proto_msgs_telem_imp_held_is_in_phys_range(float value);
 
 
 #ifdef __cplusplus
