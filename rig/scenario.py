@@ -586,7 +586,8 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
         differentiator=c.string("differentiator", "fd", ("fd", "sta")),
         joints=controller_joints(p, c.table["joints"], cname, n_joints, prof.name) if "joints" in c.table
         else None,
-        hold_preset=c.string("hold_preset", None, tuple(PRESETS["PID"])) if "hold_preset" in c.table else None,
+        hold_preset=(c.string("hold_preset", None, tuple(PRESETS["PID"])) if "hold_preset" in c.table
+                     else None),
     )
     c.used.add("joints")
     c.done()
@@ -722,8 +723,8 @@ def controller_joints(p: Path, v: Any, controller: str, n_joints: int, device: s
     """``controller.joints``: the joints under test, numbers 1..N, each once, at least one; one line
     naming the field and the fix otherwise."""
     where = f"{p}: controller.joints"
-    fix = (f"list the joints under test by number, 1 to {n_joints} ({device}), e.g. joints = [{min(3, n_joints)}]; "
-           "the others hold their reference")
+    fix = (f"list the joints under test by number, 1 to {n_joints} ({device}), "
+           f"e.g. joints = [{min(3, n_joints)}]; the others hold their reference")
     if not isinstance(v, list) or not v:
         raise ScenarioError(f"{where}: expected a non-empty list of joint numbers, got {show(v)}; {fix}")
     seen: set[int] = set()

@@ -187,7 +187,8 @@ def _scenario(tmp_path: Path, lines: str, controller: str = "FSMC"):  # type: ig
 
 @pytest.mark.parametrize(("lines", "match"), [
     ("joints = []", r"controller\.joints: expected a non-empty list of joint numbers, got \[\]; list the "
-                    r"joints under test by number, 1 to 7 \(\[FSMC-exo\] upper-limb exoskeleton\), e\.g\. joints = \[3\]"),
+                    r"joints under test by number, 1 to 7 \(\[FSMC-exo\] upper-limb exoskeleton\), "
+                    r"e\.g\. joints = \[3\]"),
     ("joints = 3", r"controller\.joints: expected a non-empty list of joint numbers, got 3; list"),
     ("joints = [8]", r"controller\.joints\[0\]: joint 8 is outside 1\.\.7; list the joints under test"),
     ("joints = [0]", r"controller\.joints\[0\]: joint 0 is outside 1\.\.7"),
@@ -197,8 +198,9 @@ def _scenario(tmp_path: Path, lines: str, controller: str = "FSMC"):  # type: ig
     ('hold_preset = "fsmc_exo"', r"controller\.hold_preset: no joint is held; name the joints under test"),
     ('joints = [3]\nhold_preset = "nope"', r"controller\.hold_preset: expected one of 'tuned', 'paper', "
                                            r"'fsmc_exo', got 'nope'"),
-    ("params = { CONTROLLER_JOINTS = 4 }", r"controller\.params\.CONTROLLER_JOINTS: set by controller\.joints; "
-                                           r"write the joints under test as joints = \[3\] in \[controller\]"),
+    ("params = { CONTROLLER_JOINTS = 4 }",
+     r"controller\.params\.CONTROLLER_JOINTS: set by controller\.joints; "
+     r"write the joints under test as joints = \[3\] in \[controller\]"),
 ])
 def test_a_bad_joints_list_is_refused_in_one_line_naming_the_field(tmp_path: Path, lines: str,
                                                                   match: str) -> None:
