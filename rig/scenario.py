@@ -73,6 +73,8 @@ class ControllerConfig:
         """The PARAMs for a device of ``n_joints`` joints (rig/presets.py preset_params), and
         CONTROLLER_JOINTS when a joint is held (never otherwise: a run of every joint is the
         same on the wire as before the parameter existed)."""
+        if self.held_joints(n_joints) and self.name == "ASMC":  # named after loading (reproduce, hil.run)
+            raise ScenarioError(ASMC_HELD)
         out = {"SPEED_FILTER_HZ": 25.0}
         try:
             out.update(preset_params(self.name, self.preset, n_joints, self.params))
@@ -719,6 +721,10 @@ def load_scenario(path: str | Path, profile: str | Path | None = None) -> Scenar
     )
 
 
+ASMC_HELD = ("controller.joints: the ASMC couples the joints (S/|S| over all of them, [GV2019] eq. 19-24) "
+             "and runs on every joint; drop controller.joints, or use PID, SMC or FSMC")
+
+
 def controller_joints(p: Path, v: Any, controller: str, n_joints: int, device: str) -> tuple[int, ...]:
     """``controller.joints``: the joints under test, numbers 1..N, each once, at least one; one line
     naming the field and the fix otherwise."""
@@ -737,9 +743,7 @@ def controller_joints(p: Path, v: Any, controller: str, n_joints: int, device: s
             raise ScenarioError(f"{where}[{i}]: joint {j} is listed twice; list each joint under test once")
         seen.add(j)
     if controller == "ASMC" and len(seen) < n_joints:
-        raise ScenarioError(f"{where}: the ASMC couples the joints (S/|S| over all of them, [GV2019] "
-                            "eq. 19-24) and runs on every joint; drop controller.joints, or use PID, SMC "
-                            "or FSMC")
+        raise ScenarioError(f"{p}: {ASMC_HELD}")
     return tuple(v)
 
 

@@ -214,6 +214,11 @@ def test_the_asmc_with_joints_under_test_is_refused(tmp_path: Path) -> None:
                                             r"controller\.joints, or use PID, SMC or FSMC"):
         _scenario(tmp_path, "joints = [3]", "ASMC")
     assert _scenario(tmp_path, "joints = [1, 2, 3, 4, 5, 6, 7]", "ASMC").controller.joints is not None
+    # a controller named after loading (rig reproduce, hil.run): refused before the handshake
+    ctl = _scenario(tmp_path, "joints = [3]").controller
+    ctl.name = "ASMC"
+    with pytest.raises(ScenarioError, match=r"^controller\.joints: the ASMC couples the joints"):
+        ctl.firmware_params(7)
 
 
 def test_the_mask_is_sent_only_when_a_joint_is_held(tmp_path: Path) -> None:
