@@ -42,7 +42,7 @@ from rig.errors import RigError
 from rig.loop import Run
 from rig.metrics import compute_metrics
 from rig.recorder import Log, read_log
-from rig.scenario import load_scenario
+from rig.scenario import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "reproduction.md"
@@ -104,6 +104,8 @@ class Case:
     scenario_params: bool = False
     #: the joint the tracking error is computed on
     joint: int = 0
+    #: the case's controller on every joint: the scenario's joints under test and its hold dropped
+    every_joint: bool = False
 
 
 def cases() -> list[Case]:
@@ -146,7 +148,8 @@ def cases() -> list[Case]:
     for ctl, preset, name, scenario in (("PID", "fsmc_exo", "pid", "exo_shoulder_rotation"),
                                         ("FSMC", "paper", "fsmc", "exo_shoulder_rotation_fsmc")):
         out.append(Case(f"exo_{name}_every_joint_{EXO_PERIOD_MS}ms", "exo", scenario, ctl, preset,
-                        EXO_PERIOD_MS, label=f"{ctl} ({preset}, every joint)", joint=EXO_JOINT))
+                        EXO_PERIOD_MS, label=f"{ctl} ({preset}, every joint)", joint=EXO_JOINT,
+                        every_joint=True))
     return out
 
 
@@ -160,15 +163,24 @@ def fsmc_exo_error_pct(log: Log, end: float = FSMC_EXO_END, joint: int = 0) -> f
     return float(100.0 * e.mean() / np.abs(t["q_ref"][sel, joint]).max())
 
 
-def run_case(case: Case, out_dir: Path, firmware: str | None,
-             link: str = "pty") -> tuple[dict[str, Any], Log]:
+def case_scenario(case: Case) -> Scenario:
+    """The scenario a case runs: its scenario file with the case's controller, preset, params,
+    differentiator and period."""
     sc = load_scenario(case.scenario)
     sc.controller.name = case.controller
     sc.controller.preset = case.preset
     own = dict(sc.controller.params) if case.scenario_params else {}
     sc.controller.params = {**NO_SUPERVISORS, **own, **case.params}
+    if case.every_joint:
+        sc.controller.joints = sc.controller.hold_preset = None
     sc.controller.differentiator = case.differentiator
     sc.firmware.control_period_ms = case.period_ms
+    return sc
+
+
+def run_case(case: Case, out_dir: Path, firmware: str | None,
+             link: str = "pty") -> tuple[dict[str, Any], Log]:
+    sc = case_scenario(case)
     res = Run(sc, out_dir / case.name, firmware=firmware, link=link).execute()
     if res.error:
         raise RigError(f"reproduce: case {case.name} did not run: {res.error}")
@@ -477,14 +489,14 @@ def _exo_claims(r: dict[str, dict[str, Any]]) -> list[Claim]:
     if dep is not None and every is not None:
         trip = every.get("safe_faults") or []
         out.append(Claim("exo_departure_fsmc", sec, paper,
-                         "the fuzzy SMC's departure is needed: with the paper's gains on every joint a held "
-                         "joint reaches its soft limit and SR-5 takes the device to the safe state, with "
-                         "the departure it does not",
+                         "the position hold is needed: with the fuzzy SMC at the paper's gains on every "
+                         "joint a joint not under test reaches its soft limit and SR-5 takes the device to "
+                         "the safe state; with those joints held it does not",
                          "JOINT_LIMIT" in trip and dep.get("safe_s") is None,
                          (f"the safe state, {', '.join(trip)} at {every['safe_s']:.3f} s," if trip else
-                          "never safe") + " with the paper's gains on every joint; "
+                          "never safe") + " with the fuzzy SMC on every joint; "
                          + ("never safe" if dep.get("safe_s") is None else f"safe at {dep['safe_s']:.3f} s")
-                         + " with the departure"))
+                         + " with the other joints held"))
     return out
 
 
@@ -551,8 +563,9 @@ def _exo_section(a: Any, rows: list[dict[str, Any]], claims: list[Claim], rel: d
     a("")
     a("The paper's experiment on the 7-joint upper-limb exoskeleton (docs/exoskeleton.md, profile")
     a(f"`{EXO_DEVICE}`): eq. 21 at full scale on shoulder internal/external rotation (q3), the")
-    a("other joints holding the starting pose (scenarios/exo_shoulder_rotation.toml gives the")
-    a("motion and the pose). `exo_pid_*` is the paper's PID (preset `fsmc_exo`: "
+    a("other joints held at the starting pose by the firmware's position hold, the PID on each")
+    a("held joint (`controller.joints = [3]`, docs/scenarios.md; scenarios/exo_shoulder_rotation.toml")
+    a("gives the motion and the pose). `exo_pid_*` is the paper's PID (preset `fsmc_exo`: "
       f"{paper_pid['KP1']:g}, {paper_pid['KI1']:g}, {paper_pid['KD1']:g}),")
     a("`exo_fsmc_*` the paper's fuzzy SMC (preset `paper`), both at the 1 ms period only.")
     a("`exo_pid_tuned_*` is the PID tuned for this plant on q3 by the rule the orthosis's PID")
@@ -562,8 +575,8 @@ def _exo_section(a: Any, rows: list[dict[str, Any]], claims: list[Claim], rel: d
       f"K_p3 = {tuned['KP3']:.4g} N·m/rad,")
     a(f"K_i3 = {tuned['KI3']:.4g} N·m/(rad·s), K_d3 = {tuned['KD3']:.3g} N·m·s/rad; its held joints "
       "are the paper's PID's.")
-    a("The `*_every_joint_*` cases run the paper's gains on every joint, without the departures")
-    a("below.")
+    a("The `*_every_joint_*` cases run the case's controller on every joint at the paper's gains:")
+    a("no joint held, none of the departures below.")
     a(f"Tracking error as in the orthosis's [FSMC-exo] sections: 100·mean|e| / max|θ_d| on q{j + 1}")
     a(f"over 0–{FSMC_EXO_END:g} s (`fsmc_exo_error_pct`, joint {j + 1}); TV is summed over the 7 joints.")
     a("")
@@ -591,7 +604,9 @@ def _exo_section(a: Any, rows: list[dict[str, Any]], claims: list[Claim], rel: d
         if case is None or not case.scenario_params:
             continue
         own = load_scenario(case.scenario).controller.params
-        given = ", ".join(f"{k} = {v:g}" for k, v in own.items()) or "none"
+        sc_ctl = load_scenario(case.scenario).controller
+        given = ", ".join([f"hold_preset = {sc_ctl.hold_preset}"] * (sc_ctl.hold_preset is not None)
+                          + [f"{k} = {v:g}" for k, v in own.items()]) or "none"
         a(f"- `{r['name']}` (scenarios/{case.scenario}.toml): {given}.")
     a("")
     a("**The orthosis stand-in is kept.** The `fsmc_exo_*` cases above rerun [FSMC-exo]'s comparison")

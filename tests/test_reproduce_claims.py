@@ -81,6 +81,13 @@ def test_the_exo_cases_exist_on_shoulder_rotation_at_1ms() -> None:
     assert {c.scenario for c in exo.values()} == {"exo_shoulder_rotation", "exo_shoulder_rotation_fsmc"}
     assert set(exo["exo_pid_tuned_1ms"].params) == {"KP3", "KI3", "KD3"}
     assert len({c.label for c in exo.values()}) == len(exo)  # the claims pick the rows by label
+    # the shipped cases hold every joint but q3; the every-joint ones run the controller on all 7
+    for name, c in exo.items():
+        ctl = reproduce.case_scenario(c).controller
+        every = "every_joint" in name
+        assert ctl.joints == (None if every else (3,)), name
+        assert (ctl.hold_preset is None) == (every or c.controller == "PID"), name
+        assert ctl.firmware_params(7).get("CONTROLLER_JOINTS") == (None if every else 4.0), name
 
 
 def test_the_exo_tuned_pid_is_the_orthosis_rule_on_the_nominal_inertia() -> None:
