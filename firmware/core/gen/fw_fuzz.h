@@ -24,7 +24,7 @@ static const uint16_t fw_fuzz_param_ids[] = {
     60u, 61u, 62u, 63u, 64u, 65u, 66u, 67u, 68u, 69u, 70u, 71u,
     72u, 73u, 80u, 81u, 82u, 83u, 84u, 85u, 86u, 87u, 88u, 89u,
     90u, 91u, 92u, 93u, 94u, 95u, 100u, 101u, 102u, 103u, 104u, 105u,
-    110u, 111u, 120u, 121u, 122u, 123u, 124u, 125u};
+    110u, 111u, 120u, 121u, 122u, 123u, 124u, 125u, 150u};
 #define FW_FUZZ_PARAM_IDS (sizeof(fw_fuzz_param_ids) / sizeof(fw_fuzz_param_ids[0]))
 
 /* SENSOR's counts: pot[j] of every joint, cur[j] of a pwm joint (a torque joint has no current
