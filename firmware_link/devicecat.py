@@ -398,6 +398,10 @@ _CLOCK = """BO_ 66 CLOCK: 6 RIG
 """
 
 
+#: TELEM_CTRL tau{j}'s (factor, min, max) per drive class
+TAU_RANGE = {"pwm": ("1e-05", "-0.32768", "0.32767"), "torque": ("0.005", "-163.84", "163.835")}
+
+
 def _messages(spec: DeviceSpec) -> list[str]:
     n = spec.n_joints
     js = range(1, n + 1)
@@ -447,7 +451,11 @@ def _messages(spec: DeviceSpec) -> list[str]:
     sig.append(_sg("bad_frames", 16 + 16 * n, 16, False, "1", "0", "65535", "", "RIG"))
     out.append(_bo(80, "TELEM_REF", 32 + 16 * n, "FW", sig))
     # TELEM_CTRL: tau1..N, s1..N
-    sig = [_sg(f"tau{j}", 16 * (j - 1), 16, True, "1e-05", "-0.32768", "0.32767", "N.m", "RIG") for j in js]
+    # a pwm joint's torque is the orthosis's gearmotor's (TAU_MAX 0.29 N.m): 10 uN.m a bit; a torque
+    # drive's reaches the servo's peak through its gearhead (152 N.m at the exoskeleton's shoulder,
+    # docs/exoskeleton.md): 5 mN.m a bit, +-163.8 N.m
+    sig = [_sg(f"tau{j}", 16 * (j - 1), 16, True, *TAU_RANGE[spec.joint_drives[j - 1]], "N.m", "RIG")
+           for j in js]
     sig += [_sg(f"s{j}", 16 * (n + j - 1), 16, True, "0.0001", "-3.2768", "3.2767", "rad", "RIG") for j in js]
     out.append(_bo(81, "TELEM_CTRL", 32 * n, "FW", sig))
     # TELEM_GAIN: k_a1..N, k_b1..N

@@ -158,3 +158,24 @@ def test_classic_can_refuses_a_message_longer_than_8_bytes_naming_it() -> None:
     assert "\n" not in str(err.value) and "COMMAND (11 bytes)" in str(err.value)
     with pytest.raises(LinkError, match="TELEM_CTRL"):
         open_can("can://virtual/njfw-test", catalogue_for_joints(3))
+
+
+def test_telem_ctrl_carries_every_joint_s_torque_range() -> None:
+    """TELEM_CTRL tau{j} spans what the firmware may command on that joint: the orthosis's
+    TAU_MAX, and on the exoskeleton each torque drive's peak at the joint (TQ{j}_MAX_NM), so the
+    logged tau_cmd is not clipped at a pwm joint's 0.33 N.m."""
+    from firmware_link.catalogue import catalogue_for
+    from firmware_link.devicecat import DeviceSpec
+    from virtual_device import device_spec, load_profile
+    from virtual_device.torque_device import TorqueDevice
+
+    prof = load_profile("upper_limb_exoskeleton")
+    spec = DeviceSpec(*device_spec(prof))
+    cal = TorqueDevice(prof, 1e-3, seed=0).firmware_calibration()
+    msg = catalogue_for(spec)["TELEM_CTRL"]
+    for j in range(1, spec.n_joints + 1):
+        top = msg.scale(f"tau{j}", (1 << 15) - 1)
+        assert top >= cal[f"TQ{j}_MAX_NM"], (j, top, cal[f"TQ{j}_MAX_NM"])
+        assert msg.scale(f"tau{j}", 1) <= 0.01 * cal[f"TQ{j}_MAX_NM"]  # a bit is at most 1 % of it
+    orth = catalogue_for(DeviceSpec(2))["TELEM_CTRL"]
+    assert orth.scale("tau1", 1) == pytest.approx(1e-5) and orth.scale("tau1", (1 << 15) - 1) >= 0.29
