@@ -83,14 +83,21 @@ def _describe(spec: DeviceSpec) -> str:
     return text + ", " + ", ".join(extras)
 
 
+def _generated_head(spec: DeviceSpec) -> str:
+    """The comment that opens a generated file: what device it is for."""
+    n = spec.n_joints
+    head = _HEAD.format(n=n, s="" if n == 1 else "s")
+    if not spec.plain:
+        head = head.replace(f"for {n} joint{'' if n == 1 else 's'}:", f"for\n * {_describe(spec)}:")
+    return head
+
+
 def glue_sources(spec_or_n: SpecLike) -> dict[str, str]:
     """fw_joints.h, fw_glue.h and fw_glue.c for a device (an int: ``n`` joints of the orthosis's
     class; a plain DeviceSpec gives the same text)."""
     spec = as_spec(spec_or_n)
     n = spec.n_joints
-    head = _HEAD.format(n=n, s="" if n == 1 else "s")
-    if not spec.plain:
-        head = head.replace(f"for {n} joint{'' if n == 1 else 's'}:", f"for\n * {_describe(spec)}:")
+    head = _generated_head(spec)
     js = range(1, n + 1)
     entries = joint_param_entries(spec)
     # every kind of the orthosis's table (the core's switch names them all), then the extras' own
@@ -281,9 +288,7 @@ def fuzz_header(spec_or_n: SpecLike) -> str:
     SENSOR from counts and the field rules of a COMMAND, for the device's joints and extras."""
     spec = as_spec(spec_or_n)
     n = spec.n_joints
-    head = _HEAD.format(n=n, s="" if n == 1 else "s")
-    if not spec.plain:
-        head = head.replace(f"for {n} joint{'' if n == 1 else 's'}:", f"for\n * {_describe(spec)}:")
+    head = _generated_head(spec)
     js = range(1, n + 1)
     ids = sorted({j for _, j in _param_choices(spec)})
     rows = [", ".join(f"{i}u" for i in ids[k:k + 12]) for k in range(0, len(ids), 12)]
