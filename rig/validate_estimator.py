@@ -9,6 +9,7 @@ sequences without M closed-loop runs.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -111,6 +112,57 @@ def effective_sample_size(x: np.ndarray, c: float = ESS_WINDOW_C) -> dict[str, f
     m_eff = min(max(v / g0, 1.0), float(m))
     n_eff = min(k * m_eff / tau_int, float(k * m))
     return {"n_eff": n_eff, "tau_int": tau_int, "m_eff": m_eff, "lag": float(big_l[i])}
+
+
+REGIMES = ("stuck", "driving", "back-driven")  # DirectionalKf's regime codes 0, 1, 2
+HOLD_AGES = (0.0, 0.05, 0.2, 1.0, 3.0, math.inf)  # s since the joint stopped: hold_age_profile's bins
+
+
+def regime_decomposition(e: np.ndarray, cov: np.ndarray, regime: np.ndarray) -> list[dict[str, Any]]:
+    """Where the NEES comes from: over the ticks of each regime the filter was in (``regime``
+    (K, S), 0 stuck, 1 driving, 2 back-driven), their share of the K*S samples, the mean NEES,
+    the mean e_i^2 / P_ii of each state (1 for a consistent filter) and tau_ext's rms error and
+    rms sigma; ``e`` (K, S, 3) the errors, ``cov`` (K, S, 3, 3) the covariance the filter reports.
+    A regime the run never entered has share 0 and None for the rest."""
+    e, cov, regime = np.asarray(e), np.asarray(cov), np.asarray(regime)
+    if e.shape[:2] != regime.shape or cov.shape[:2] != regime.shape:
+        raise ValueError(f"regime_decomposition: e {e.shape}, cov {cov.shape} and regime {regime.shape} "
+                         "must share their (K, S) ticks and lanes")
+    nees = np.einsum("ksi,ksij,ksj->ks", e, np.linalg.inv(cov), e)
+    out = []
+    for code, name in enumerate(REGIMES):
+        m = regime == code
+        row: dict[str, Any] = {"regime": name, "share": float(np.mean(m)), "nees": None, "e2_over_p": None,
+                               "tau_rms_error": None, "tau_rms_sigma": None}
+        if m.any():
+            row.update(
+                nees=float(nees[m].mean()),
+                e2_over_p=[float(np.mean(e[..., i][m] ** 2 / cov[..., i, i][m])) for i in range(3)],
+                tau_rms_error=float(np.sqrt(np.mean(e[..., 2][m] ** 2))),
+                tau_rms_sigma=float(np.sqrt(np.mean(cov[..., 2, 2][m]))))
+        out.append(row)
+    return out
+
+
+def hold_age_profile(err: np.ndarray, var: np.ndarray, regime: np.ndarray, dt: float,
+                     edges: tuple[float, ...] = HOLD_AGES) -> list[dict[str, Any]]:
+    """While the gear is stuck, tau_ext's rms error against its rms sigma by the hold's age (the
+    time since the joint stopped, 0 at the first stuck tick, restarting at every stop): ``err``,
+    ``var`` and ``regime`` are (K, S); bins [edges[i], edges[i+1]) s, each with its share of the
+    K*S samples. A held error that stays put while sigma grows is a consider variance growing
+    faster than the patient's torque changes."""
+    err, var, regime = np.asarray(err), np.asarray(var), np.asarray(regime)
+    stuck = regime == 0
+    age = np.zeros(regime.shape)
+    for k in range(1, len(regime)):
+        age[k] = np.where(stuck[k] & stuck[k - 1], age[k - 1] + dt, 0.0)
+    out = []
+    for a, b in itertools.pairwise(edges):
+        m = stuck & (age >= a - 1e-12) & (age < b - 1e-12)
+        out.append({"from_s": a, "to_s": b, "share": float(np.mean(m)),
+                    "tau_rms_error": float(np.sqrt(np.mean(err[m] ** 2))) if m.any() else None,
+                    "tau_rms_sigma": float(np.sqrt(np.mean(var[m]))) if m.any() else None})
+    return out
 
 
 def _push(stiffness: float,
@@ -325,6 +377,8 @@ def nees_nis(log: Log, profile: Profile, seeds: int, dt: float, q_tau: float = Q
         "anis_tau_ticks": ess_nis["tau_int"],
         "measurement_var_over_r": float(np.mean(meas**2) / kp.r),
         "nees_per_state": [float(np.mean(e[..., i] ** 2 / cov[..., i, i])) for i in range(3)],
+        "by_regime": regime_decomposition(e, cov, run.regime[SKIP:]),
+        "hold_age": hold_age_profile(e[..., 2], cov[..., 2, 2], run.regime[SKIP:], dt),
         "nees_tick_bounds": [lo, hi],
         "nees_ticks_inside": float(np.mean((per_tick >= lo) & (per_tick <= hi))),
     }
@@ -508,10 +562,10 @@ def _diagnosis(kf_rows: list[dict[str, Any]]) -> list[str]:
     out += [
         "",
         "e²/P below 1 means σ wider than the error: the filter is pessimistic in that state, above",
-        "1 over-confident. What pessimism is left is τ_ext's while the gear is stuck: its consider",
+        "1 over-confident. Most of the pessimism left is τ_ext's while the gear is stuck: its consider",
         "variance grows as the smooth mode's random walk (and the chance of the fast mode) says the",
         "patient's torque may have changed, but at rest it does not change, and a random walk's",
-        "variance grows without end; θ and ω inherit some of it when the joint moves again. The",
+        "variance grows without end (the tables below split it by regime and by the hold's age). The",
         "other way, a 5 Hz tremor under a stuck gear, which the potentiometer cannot see at all,",
         "changes faster than either mode allows: the filter is over-confident there, and so it is",
         "on the patient fixture (its postural torque changes faster than a push, and the head's",
@@ -522,6 +576,60 @@ def _diagnosis(kf_rows: list[dict[str, Any]]) -> list[str]:
         "every seed, so even a filter with the right P would read this ratio, not 1.",
         "",
     ]
+    out += _regime_section(rows)
+    return out
+
+
+def _regime_section(rows: list[dict[str, Any]]) -> list[str]:
+    """e^2/P by the filter's regime, and the held error against sigma by the hold's age (computed)."""
+    rows = [r for r in rows if r.get("by_regime")]
+    if not rows:
+        return []
+    out = ["**By regime.** The same seeds, their ticks split by the regime the filter was in (its",
+           "play operator's call, not the plant's):", "",
+           "| case | regime | share of ticks | NEES | e²/P: θ | ω | τ_ext "
+           "| τ_ext: rms error / rms σ (mN·m) |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        for g in r["by_regime"]:
+            if g["e2_over_p"] is None:
+                continue
+            th, om, ta = g["e2_over_p"]
+            out.append(f"| {r['name']} | {g['regime']} | {100 * g['share']:.0f} % | {g['nees']:.2f} "
+                       f"| {th:.2f} | {om:.2f} | {ta:.2f} "
+                       f"| {1e3 * g['tau_rms_error']:.1f} / {1e3 * g['tau_rms_sigma']:.1f} |")
+    ages = rows[0]["hold_age"]
+
+    def span(a: dict[str, Any]) -> str:
+        lo = f"{1e3 * a['from_s']:.0f} ms" if a["from_s"] < 1.0 else f"{a['from_s']:g} s"
+        if math.isinf(a["to_s"]):
+            return f"≥ {lo}"
+        hi = f"{1e3 * a['to_s']:.0f} ms" if a["to_s"] < 1.0 else f"{a['to_s']:g} s"
+        return f"{lo} – {hi}"
+
+    out += ["", "While stuck, τ_ext's rms error / rms σ (mN·m) by the hold's age, the time since the joint",
+            "stopped (– where no hold lasted that long):", "",
+            "| case | " + " | ".join(span(a) for a in ages) + " |",
+            "| --- | " + " | ".join("---" for _ in ages) + " |"]
+    for r in rows:
+        cells = [f"{1e3 * a['tau_rms_error']:.1f} / {1e3 * a['tau_rms_sigma']:.1f}"
+                 if a["tau_rms_error"] is not None else "–" for a in r["hold_age"]]
+        out.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+    drv = ", ".join(f"{r['name']} {g['e2_over_p'][1]:.2f}" for r in rows
+                    if r.get("group") == "headline" for g in r["by_regime"]
+                    if g["regime"] == "driving" and g["e2_over_p"] is not None)
+    out += ["",
+            "Where the held error stays about the size it had when the joint stopped while σ grows with the",
+            "hold's age, the consider variance grows faster than the patient's torque changed; where the",
+            "error exceeds σ (a tremor, the patient) the torque changed under the held gear faster than it",
+            "allows. The potentiometer sees neither, so no one growth of the consider variance serves both",
+            "(a bounded one, Gauss–Markov, tried, made the tremor and the stiff patient over-confident).",
+            f"ω's e²/P while driving ({drv}) is below 1 too:",
+            "that part of its pessimism is not inherited from the consider variance but is the white",
+            f"q_model = {Q_MODEL:g} (rad/s)²/s, more than the current's own noise while driving; while stuck",
+            "q_model stands for a breakaway the play operator has not yet called, and without it there",
+            "θ and ω diverge at every breakaway.",
+            ""]
     return out
 
 

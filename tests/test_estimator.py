@@ -123,6 +123,10 @@ def test_validation_regression_and_cli(asan_firmware: Path, tmp_path: Path,
     assert 1.0 <= n_eff < 0.1 * 3 * k
     assert rows["kf"]["anees_bounds"] == pytest.approx(list(chi2_bounds(3, n_eff)))
     assert rows["kf"]["anis_n_eff"] <= 3 * k
+    # the NEES split by the filter's regime: every tick in one of the three
+    by_regime = rows["kf"]["by_regime"]
+    assert [g["regime"] for g in by_regime] == ["stuck", "driving", "back-driven"]
+    assert sum(g["share"] for g in by_regime) == pytest.approx(1.0)
     # the online filter in the loop logged the same estimate the firmware's filter computes offline
     log = tmp_path / "push_gradual" / "run.mcap"
     t = read_log(log).ticks
@@ -462,3 +466,44 @@ def test_the_release_of_a_held_push_does_not_overshoot() -> None:
     run = _run_modes(dr, kp, theta, cur, IMM_MODES)
     err = run.tau[k0:, 0] - truth[k0:]
     assert np.abs(err).max() < 1.2 * 0.11
+
+
+def test_regime_decomposition_splits_e2_over_p_by_the_filters_regime() -> None:
+    """Where the NEES comes from: e_i^2 / P_ii averaged over the ticks of each regime the filter
+    was in (0 stuck, 1 driving, 2 back-driven), with the regime's share of the ticks; a regime
+    the run never entered has share 0 and no ratios."""
+    from rig.validate_estimator import regime_decomposition
+
+    # (K = 4 ticks, S = 1 lane, 3 states)
+    e = np.array([[[1.0, 0.0, 2.0]], [[0.0, 1.0, 0.0]], [[2.0, 2.0, 1.0]], [[1.0, 1.0, 1.0]]])
+    cov = np.tile(np.diag([1.0, 2.0, 4.0]), (4, 1, 1, 1))
+    regime = np.array([[0], [0], [1], [1]])
+    d = regime_decomposition(e, cov, regime)
+    assert [r["regime"] for r in d] == ["stuck", "driving", "back-driven"]
+    stuck, driving, back = d
+    assert stuck["share"] == 0.5 and driving["share"] == 0.5 and back["share"] == 0.0
+    assert stuck["e2_over_p"] == pytest.approx([0.5, 0.25, 0.5])  # (1 + 0) / 2, (0 + 1/2) / 2, (1 + 0) / 2
+    # (4 + 1) / 2, (2 + 1/2) / 2, (1/4 + 1/4) / 2
+    assert driving["e2_over_p"] == pytest.approx([2.5, 1.25, 0.25])
+    assert stuck["nees"] == pytest.approx(1.25)  # (1 + 0 + 1) and (0 + 1/2 + 0) over two ticks
+    assert driving["tau_rms_error"] == pytest.approx(1.0)
+    assert driving["tau_rms_sigma"] == pytest.approx(2.0)
+    assert back["e2_over_p"] is None and back["nees"] is None
+
+
+def test_hold_age_profile_compares_the_held_error_with_its_sigma_as_the_hold_lasts() -> None:
+    """While the gear is stuck: tau_ext's rms error and rms sigma by the time since the joint
+    stopped; a hold's age restarts at every stop, and sliding ticks are left out."""
+    from rig.validate_estimator import hold_age_profile
+
+    dt = 0.1
+    regime = np.array([1, 0, 0, 0, 1, 0, 0])[:, None]  # stuck ticks aged 0, 0.1, 0.2 s, then 0, 0.1 s
+    err = np.array([9.0, 1.0, 3.0, 5.0, 9.0, 1.0, 3.0])[:, None]
+    var = np.array([9.0, 4.0, 4.0, 16.0, 9.0, 4.0, 4.0])[:, None]
+    prof = hold_age_profile(err, var, regime, dt, edges=(0.0, 0.15, 1.0))
+    assert [(p["from_s"], p["to_s"]) for p in prof] == [(0.0, 0.15), (0.15, 1.0)]
+    first, second = prof
+    assert first["share"] == pytest.approx(4 / 7) and second["share"] == pytest.approx(1 / 7)
+    assert first["tau_rms_error"] == pytest.approx(np.sqrt((1 + 9 + 1 + 9) / 4))
+    assert first["tau_rms_sigma"] == pytest.approx(2.0)
+    assert second["tau_rms_error"] == pytest.approx(5.0) and second["tau_rms_sigma"] == pytest.approx(4.0)
