@@ -118,12 +118,18 @@ REGIMES = ("stuck", "driving", "back-driven")  # DirectionalKf's regime codes 0,
 HOLD_AGES = (0.0, 0.05, 0.2, 1.0, 3.0, math.inf)  # s since the joint stopped: hold_age_profile's bins
 
 
-def regime_decomposition(e: np.ndarray, cov: np.ndarray, regime: np.ndarray) -> list[dict[str, Any]]:
+MOVING = 1e-3  # rad/s: the plant's joint moves (a count of the pot, 1.3 mrad, in about a second)
+
+
+def regime_decomposition(e: np.ndarray, cov: np.ndarray, regime: np.ndarray,
+                         omega: np.ndarray | None = None) -> list[dict[str, Any]]:
     """Where the NEES comes from: over the ticks of each regime the filter was in (``regime``
     (K, S), 0 stuck, 1 driving, 2 back-driven), their share of the K*S samples, the mean NEES,
     the mean e_i^2 / P_ii of each state (1 for a consistent filter) and tau_ext's rms error and
     rms sigma; ``e`` (K, S, 3) the errors, ``cov`` (K, S, 3, 3) the covariance the filter reports.
-    A regime the run never entered has share 0 and None for the rest."""
+    With the plant's ``omega`` (K,), ``moving`` is the fraction of the regime's samples in which
+    the joint moved faster than MOVING. A regime the run never entered has share 0 and None for
+    the rest."""
     e, cov, regime = np.asarray(e), np.asarray(cov), np.asarray(regime)
     if e.shape[:2] != regime.shape or cov.shape[:2] != regime.shape:
         raise ValueError(f"regime_decomposition: e {e.shape}, cov {cov.shape} and regime {regime.shape} "
@@ -133,13 +139,16 @@ def regime_decomposition(e: np.ndarray, cov: np.ndarray, regime: np.ndarray) -> 
     for code, name in enumerate(REGIMES):
         m = regime == code
         row: dict[str, Any] = {"regime": name, "share": float(np.mean(m)), "nees": None, "e2_over_p": None,
-                               "tau_rms_error": None, "tau_rms_sigma": None}
+                               "tau_rms_error": None, "tau_rms_sigma": None, "moving": None}
         if m.any():
             row.update(
                 nees=float(nees[m].mean()),
                 e2_over_p=[float(np.mean(e[..., i][m] ** 2 / cov[..., i, i][m])) for i in range(3)],
                 tau_rms_error=float(np.sqrt(np.mean(e[..., 2][m] ** 2))),
                 tau_rms_sigma=float(np.sqrt(np.mean(cov[..., 2, 2][m]))))
+            if omega is not None:
+                fast = np.broadcast_to((np.abs(np.asarray(omega)) > MOVING)[:, None], m.shape)
+                row["moving"] = float(np.mean(fast[m]))
         out.append(row)
     return out
 
@@ -377,7 +386,7 @@ def nees_nis(log: Log, profile: Profile, seeds: int, dt: float, q_tau: float = Q
         "anis_tau_ticks": ess_nis["tau_int"],
         "measurement_var_over_r": float(np.mean(meas**2) / kp.r),
         "nees_per_state": [float(np.mean(e[..., i] ** 2 / cov[..., i, i])) for i in range(3)],
-        "by_regime": regime_decomposition(e, cov, run.regime[SKIP:]),
+        "by_regime": regime_decomposition(e, cov, run.regime[SKIP:], truth[SKIP:, 1]),
         "hold_age": hold_age_profile(e[..., 2], cov[..., 2, 2], run.regime[SKIP:], dt),
         "nees_tick_bounds": [lo, hi],
         "nees_ticks_inside": float(np.mean((per_tick >= lo) & (per_tick <= hi))),
@@ -586,16 +595,19 @@ def _regime_section(rows: list[dict[str, Any]]) -> list[str]:
     if not rows:
         return []
     out = ["**By regime.** The same seeds, their ticks split by the regime the filter was in (its",
-           "play operator's call, not the plant's):", "",
-           "| case | regime | share of ticks | NEES | e²/P: θ | ω | τ_ext "
+           "play operator's call, not the plant's; *plant moving*: the joint's true |ω| above "
+           f"{MOVING:g} rad/s):",
+           "",
+           "| case | regime | share of ticks | plant moving | NEES | e²/P: θ | ω | τ_ext "
            "| τ_ext: rms error / rms σ (mN·m) |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         for g in r["by_regime"]:
             if g["e2_over_p"] is None:
                 continue
             th, om, ta = g["e2_over_p"]
-            out.append(f"| {r['name']} | {g['regime']} | {100 * g['share']:.0f} % | {g['nees']:.2f} "
+            mv = f"{100 * g['moving']:.0f} %" if g["moving"] is not None else "–"
+            out.append(f"| {r['name']} | {g['regime']} | {100 * g['share']:.0f} % | {mv} | {g['nees']:.2f} "
                        f"| {th:.2f} | {om:.2f} | {ta:.2f} "
                        f"| {1e3 * g['tau_rms_error']:.1f} / {1e3 * g['tau_rms_sigma']:.1f} |")
     ages = rows[0]["hold_age"]
@@ -624,11 +636,12 @@ def _regime_section(rows: list[dict[str, Any]]) -> list[str]:
             "error exceeds σ (a tremor, the patient) the torque changed under the held gear faster than it",
             "allows. The potentiometer sees neither, so no one growth of the consider variance serves both",
             "(a bounded one, Gauss–Markov, tried, made the tremor and the stiff patient over-confident).",
-            f"ω's e²/P while driving ({drv}) is below 1 too:",
-            "that part of its pessimism is not inherited from the consider variance but is the white",
+            f"ω's e²/P while driving ({drv}): where it is below",
+            "1 that part of its pessimism is not inherited from the consider variance but is the white",
             f"q_model = {Q_MODEL:g} (rad/s)²/s, more than the current's own noise while driving; while stuck",
-            "q_model stands for a breakaway the play operator has not yet called, and without it there",
-            "θ and ω diverge at every breakaway.",
+            "q_model stands for the motion the play operator calls stuck (a slide slower than a count in",
+            "four step intervals, a breakaway not yet called, the last count of a stop: *plant moving*",
+            "above), and without it there θ and ω diverge.",
             ""]
     return out
 

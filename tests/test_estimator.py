@@ -507,3 +507,19 @@ def test_hold_age_profile_compares_the_held_error_with_its_sigma_as_the_hold_las
     assert first["tau_rms_error"] == pytest.approx(np.sqrt((1 + 9 + 1 + 9) / 4))
     assert first["tau_rms_sigma"] == pytest.approx(2.0)
     assert second["tau_rms_error"] == pytest.approx(5.0) and second["tau_rms_sigma"] == pytest.approx(4.0)
+
+
+def test_regime_decomposition_counts_the_plants_motion_in_each_regime() -> None:
+    """With the plant's omega (K,) given: the fraction of each regime's samples in which the
+    joint actually moved faster than 1 mrad/s (a stuck call that is a slow slide counts)."""
+    from rig.validate_estimator import regime_decomposition
+
+    e = np.zeros((4, 2, 3))
+    cov = np.tile(np.eye(3), (4, 2, 1, 1))
+    regime = np.array([[0, 0], [0, 1], [0, 1], [1, 1]])
+    omega = np.array([0.0, 0.05, -2e-3, 0.0])
+    stuck, driving, back = regime_decomposition(e, cov, regime, omega)
+    assert stuck["moving"] == pytest.approx(2 / 4)  # ticks 1 and 2 of the four stuck samples
+    assert driving["moving"] == pytest.approx(2 / 4)
+    assert back["moving"] is None
+    assert regime_decomposition(e, cov, regime)[0]["moving"] is None
