@@ -631,6 +631,8 @@ def _regime_section(rows: list[dict[str, Any]]) -> list[str]:
                     if r.get("group") == "headline" for g in r["by_regime"]
                     if g["regime"] == "driving" and g["e2_over_p"] is not None)
     out += ["",
+            "At the stop the consider variance starts from zero, so the first column sets the held torque's",
+            "error as the joint stops against what the sliding filter's P had then.",
             "Where the held error stays about the size it had when the joint stopped while σ grows with the",
             "hold's age, the consider variance grows faster than the patient's torque changed; where the",
             "error exceeds σ (a tremor, the patient) the torque changed under the held gear faster than it",
