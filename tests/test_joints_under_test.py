@@ -88,11 +88,16 @@ def test_a_held_joints_torque_is_the_pids_and_the_joint_under_tests_the_fuzzy_sm
 def test_a_held_joint_uses_its_own_pid_gains(exo_runs) -> None:  # type: ignore[no-untyped-def]
     """The first tick by hand: no speed yet (the filtered finite difference starts at 0), so
     tau_j = -(KPj delta_j + KIj delta_j dt) with delta_j = q_j - 0."""
+    from firmware_link.catalogue import catalogue_for
+    from virtual_device import device_spec, load_profile
+
+    ctrl = catalogue_for(DeviceSpec(*device_spec(load_profile("upper_limb_exoskeleton"))))["TELEM_CTRL"]
     first = exo_runs["held"][0]["TELEM_CTRL"]
     for j in (1, 2, 4, 5, 6, 7):
         delta = math.radians((_pots(0)[j - 1] - MID) * 300.0 / 4096)
         tau = -(PID[f"KP{j}"] * delta + PID[f"KI{j}"] * delta * 1e-3)
-        assert first[f"tau{j}"] == pytest.approx(tau, abs=1e-5), j
+        # as TELEM_CTRL carries it: a torque joint's tau in 5 mN.m steps
+        assert first[f"tau{j}"] == pytest.approx(ctrl.scale(f"tau{j}", ctrl.raw(f"tau{j}", tau)), abs=1e-9), j
 
 
 @pytest.mark.firmware
