@@ -444,6 +444,27 @@ def build_urdf(model: ExoModel, profile: Profile | None = None) -> str:
     return "\n".join(parts)
 
 
+def load_exoskeleton(model: ExoModel, profile: Profile, dt: float, gravity: bool = True,
+                     gui: bool = False) -> tuple[int, int]:
+    """A PyBullet client holding the model's URDF (fixed base, the URDF's inertias), its gravity
+    and time step: (client id, body id)."""
+    cid = pb.connect(pb.GUI if gui else pb.DIRECT)
+    if cid < 0:
+        raise RuntimeError("PyBullet could not connect" + (" (GUI needs a display)" if gui else ""))
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "exoskeleton.urdf"
+            path.write_text(build_urdf(model, profile))
+            body = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                               physicsClientId=cid)
+        pb.setGravity(0, 0, -GRAVITY if gravity else 0.0, physicsClientId=cid)
+        pb.setTimeStep(dt, physicsClientId=cid)
+    except BaseException:
+        pb.disconnect(physicsClientId=cid)  # no client left behind by a model that fails to load
+        raise
+    return cid, body
+
+
 class ExoPlant:
     """PyBullet DIRECT model of arm + exoskeleton with torque control at every joint.
 
@@ -459,17 +480,8 @@ class ExoPlant:
         self.model = ExoModel.from_profile(profile)
         self.dt = dt if dt is not None else profile.number("loop.period", positive=True)
         self.balance = balance
-        self._cid = pb.connect(pb.DIRECT)
-        if self._cid < 0:
-            raise RuntimeError("PyBullet could not connect")
+        self._cid, self.body = load_exoskeleton(self.model, profile, self.dt, gravity)
         cid = self._cid
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "exoskeleton.urdf"
-            path.write_text(build_urdf(self.model, profile))
-            self.body = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                    physicsClientId=cid)
-        pb.setGravity(0, 0, -GRAVITY if gravity else 0.0, physicsClientId=cid)
-        pb.setTimeStep(self.dt, physicsClientId=cid)
         self.n = pb.getNumJoints(self.body, physicsClientId=cid)
         self.joints = list(range(self.n))
         self.names = [pb.getJointInfo(self.body, j, physicsClientId=cid)[1].decode() for j in self.joints]
@@ -578,17 +590,8 @@ class ExoskeletonPlant(Plant):
         self.model = ExoModel.from_profile(profile)
         self.dt = dt
         self.balance = balance
-        self._cid = pb.connect(pb.GUI if gui else pb.DIRECT)
-        if self._cid < 0:
-            raise RuntimeError("PyBullet could not connect (GUI needs a display)")
+        self._cid, self.body = load_exoskeleton(self.model, profile, dt, gui=gui)
         cid = self._cid
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "exoskeleton.urdf"
-            path.write_text(build_urdf(self.model, profile))
-            self.body = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                    physicsClientId=cid)
-        pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
-        pb.setTimeStep(dt, physicsClientId=cid)
         self.n = pb.getNumJoints(self.body, physicsClientId=cid)
         self.joints = list(range(self.n))
         self.link_index = {pb.getJointInfo(self.body, j, physicsClientId=cid)[12].decode(): j
