@@ -190,14 +190,7 @@ class TorqueDevice:
 
     def sample_slow(self, q: Sequence[float], wrench: Sequence[float] | None = None) -> tuple[int, ...]:
         """``sample`` through the models' own methods (the reference the compiled one matches)."""
-        out = [pot.counts(a) for pot, a in zip(self.pots, q, strict=True)]
-        if self.ft is not None:
-            if wrench is None:
-                wrench = self.wrench_source() if self.wrench_source is not None else ZERO_WRENCH
-            out.extend(self.ft.counts(tuple(wrench)))
-        if self.deadman is not None:
-            out.append(self.deadman.bit())
-        return tuple(out)
+        return tuple(pot.counts(a) for pot, a in zip(self.pots, q, strict=True)) + self._sample_extras(wrench)
 
     def actuate(self, dac: Sequence[int], enable: Sequence[bool],
                 omega: Sequence[float]) -> tuple[float, ...]:
