@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -111,36 +112,34 @@ def angles_figure(log: Log, title: str = "") -> Figure:
     return fig
 
 
-def duty_figure(log: Log, title: str = "") -> Figure:
-    """duty.png: each joint's PWM duty, one panel per joint."""
-    tk, n = log.ticks, log.n_joints
-    t = tk["t"]
+def _command_figure(log: Log, values: Any, ylabel: Callable[[int, str], str], suptitle: str) -> Figure:
+    """One panel per joint of a per-tick command (``values``: ticks x joints) against time."""
+    t, n = log.ticks["t"], log.n_joints
     labels = joint_labels(log)
     fig, axes = _panels(n, (10, 5) if n <= 2 else (10, 1.8 * n + 1))
     for j in range(n):
-        axes[j].plot(t, tk["duty"][:, j], lw=0.8)
-        axes[j].set_ylabel(f"duty {j + 1}" if n <= 2 else f"duty {j + 1}\n{labels[j]}")
+        axes[j].plot(t, values[:, j], lw=0.8)
+        axes[j].set_ylabel(ylabel(j, labels[j]))
         axes[j].grid(alpha=0.3)
     for ax in axes[-2 if n > 4 else -1:]:
         ax.set_xlabel("simulated time (s)")
-    fig.suptitle(f"{title} — PWM duty applied")
+    fig.suptitle(suptitle)
     return fig
+
+
+def duty_figure(log: Log, title: str = "") -> Figure:
+    """duty.png: each joint's PWM duty, one panel per joint."""
+    n = log.n_joints
+    return _command_figure(log, log.ticks["duty"],
+                           lambda j, name: f"duty {j + 1}" if n <= 2 else f"duty {j + 1}\n{name}",
+                           f"{title} — PWM duty applied")
 
 
 def dac_figure(log: Log, title: str = "") -> Figure:
     """dac.png (an all-torque device): each joint's D/A torque reference, one panel per joint."""
-    tk, n = log.ticks, log.n_joints
-    t = tk["t"]
-    labels = joint_labels(log)
-    fig, axes = _panels(n, (10, 5) if n <= 2 else (10, 1.8 * n + 1))
-    for j in range(n):
-        axes[j].plot(t, tk["dac"][:, j].astype(float) - 2048.0, lw=0.8)
-        axes[j].set_ylabel(f"dac {j + 1} - 2048\n{labels[j]}")
-        axes[j].grid(alpha=0.3)
-    for ax in axes[-2 if n > 4 else -1:]:
-        ax.set_xlabel("simulated time (s)")
-    fig.suptitle(f"{title} — D/A torque reference applied (counts from 0 V)")
-    return fig
+    return _command_figure(log, log.ticks["dac"].astype(float) - 2048.0,
+                           lambda j, name: f"dac {j + 1} - 2048\n{name}",
+                           f"{title} — D/A torque reference applied (counts from 0 V)")
 
 
 def torques_figure(log: Log, title: str = "") -> Figure:
